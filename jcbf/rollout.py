@@ -143,6 +143,13 @@ def fixed_cbf_rollouts(keys: jax.Array, params: env.EnvParams, cbf_params: jax.A
     return jax.vmap(over_seeds, in_axes=(0, None))(cbf_params, keys)
 
 
+def episode_keys(seeds) -> jax.Array:
+    """Reset keys [S, 2] for integer seeds: episode `seed` always starts from
+    ``jax.random.PRNGKey(seed)``, so every tool (rollout, sweep, evaluate) that is given
+    the same seeds plays the same perturbed layouts."""
+    return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+
+
 compiled_fixed_cbf_rollouts = jax.jit(fixed_cbf_rollouts, static_argnames="num_steps")
 compiled_rollout = jax.jit(rollout, static_argnames="num_steps")
 
