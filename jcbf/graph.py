@@ -3,12 +3,17 @@
 Agent j is a neighbour of agent i when ``||p_i - p_j|| <= sigma``; obstacle l when its
 surface is within sigma, ``||p_i - o_l|| - R_l <= sigma``. Padding entries (mask False)
 are nobody's neighbours. Shapes are static: dense boolean masks [N, N] and [N, M].
+
+The GNN policy uses the same neighbourhoods as fixed-size edge arrays (:class:`Edges`):
+either all N*N (N*M) pairs in a static order, or, with ``max_neighbours=K``, the K nearest
+candidates of each receiver (N*K edges), always masked by the same rule.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 
 def pairwise_offsets(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -36,3 +41,79 @@ def obstacle_neighbours(positions, agent_mask, obstacles, obstacle_radii, obstac
     """[N, M] bool: entry (i, l) is True when obstacle l's surface is within sigma of i."""
     surface_dist = safe_norm(pairwise_offsets(positions, obstacles)) - obstacle_radii[None, :]
     return (surface_dist <= sigma) & agent_mask[:, None] & obstacle_mask[None, :]
+
+
+@struct.dataclass
+class Edges:
+    """Fixed-size directed edges sender -> receiver, E of them.
+
+    senders [E] int32: the sensed agent j (or obstacle l); receivers [E] int32: the sensing
+    agent i; mask [E] bool: True for a real edge (sender within sigma of the receiver,
+    both real). Masked edges are padding: their indices are valid but meaningless.
+    """
+
+    senders: jax.Array
+    receivers: jax.Array
+    mask: jax.Array
+
+
+def _all_pairs(neighbours: jax.Array) -> Edges:
+    """Edges of every (receiver i, sender j) pair of an [N, Q] mask, row-major (e = i*Q + j)."""
+    n, q = neighbours.shape
+    return Edges(senders=jnp.tile(jnp.arange(q, dtype=jnp.int32), n),
+                 receivers=jnp.repeat(jnp.arange(n, dtype=jnp.int32), q),
+                 mask=neighbours.reshape(-1))
+
+
+def _nearest(neighbours: jax.Array, distance: jax.Array, max_neighbours: int) -> Edges:
+    """For each receiver (row), its min(K, Q) nearest candidates; real neighbours first.
+
+    Non-neighbours are ranked last (distance +inf), so when a receiver has at least K
+    neighbours the K nearest of them are kept, and otherwise all of them are.
+    """
+    if isinstance(max_neighbours, bool) or not isinstance(max_neighbours, int) \
+            or max_neighbours < 1:
+        raise ValueError(f"max_neighbours must be None or an int >= 1, got {max_neighbours!r}")
+    n, q = neighbours.shape
+    k = min(max_neighbours, q)
+    if k == 0:
+        empty = jnp.zeros(0, jnp.int32)
+        return Edges(senders=empty, receivers=empty, mask=jnp.zeros(0, bool))
+    key = jnp.where(neighbours, distance, jnp.inf)
+    _, senders = jax.lax.top_k(-key, k)  # [N, k], nearest first
+    mask = jnp.take_along_axis(neighbours, senders, axis=1)
+    return Edges(senders=senders.reshape(-1).astype(jnp.int32),
+                 receivers=jnp.repeat(jnp.arange(n, dtype=jnp.int32), k),
+                 mask=mask.reshape(-1))
+
+
+def agent_edges(positions, agent_mask, sigma, max_neighbours: int | None = None) -> Edges:
+    """Agent-agent edges j -> i under the rule of :func:`agent_neighbours`.
+
+    positions [N, 2], agent_mask [N], sigma []. ``max_neighbours=None``: all N*N pairs,
+    e = i*N + j (self-pairs masked). ``max_neighbours=K`` (static int): the min(K, N)
+    nearest neighbours of each receiver, E = N*min(K, N), nearest first. The candidate
+    ranking reads the N x N distances; everything downstream (messages) is O(N K).
+    """
+    neighbours = agent_neighbours(positions, agent_mask, sigma)
+    if max_neighbours is None:
+        return _all_pairs(neighbours)
+    distance = safe_norm(pairwise_offsets(positions, positions))
+    return _nearest(neighbours, distance, max_neighbours)
+
+
+def obstacle_edges(positions, agent_mask, obstacles, obstacle_radii, obstacle_mask, sigma,
+                   max_neighbours: int | None = None) -> Edges:
+    """Obstacle-agent edges l -> i under the rule of :func:`obstacle_neighbours`.
+
+    positions [N, 2], agent_mask [N], obstacles [M, 2], obstacle_radii [M],
+    obstacle_mask [M], sigma []. ``max_neighbours=None``: all N*M pairs, e = i*M + l.
+    ``max_neighbours=K`` (static int): the min(K, M) obstacles of each receiver whose
+    surfaces are nearest, E = N*min(K, M), nearest first.
+    """
+    neighbours = obstacle_neighbours(positions, agent_mask, obstacles, obstacle_radii,
+                                     obstacle_mask, sigma)
+    if max_neighbours is None:
+        return _all_pairs(neighbours)
+    surface = safe_norm(pairwise_offsets(positions, obstacles)) - obstacle_radii[None, :]
+    return _nearest(neighbours, surface, max_neighbours)
