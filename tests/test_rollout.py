@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import make_params, make_scenario
 
-from jcbf import metrics, qp, records, rollout
+from jcbf import env, metrics, qp, records, rollout
 from jcbf.errors import InputError
 from jcbf.scenarios import NAMED_SCENARIOS
 
@@ -383,3 +383,154 @@ def test_named_scenario_completes_with_fixed_cbf(tmp_path, name):
     recomputed = metrics.metrics_from_record(rec)
     for key in DESIGN_METRICS:
         assert printed[key] == pytest.approx(recomputed[key], abs=1e-5), key
+
+
+# ---------------------------------------------------------------------------------------
+# RandomCBF (the random-CBF baseline)
+# ---------------------------------------------------------------------------------------
+
+ZETA_LO, ZETA_HI, ETA_LO, ETA_HI = 0.1, 10.0, 1.0, 2.0
+
+
+@jax.jit
+def _random_draws(key, state, ts):
+    """RandomCBF parameters [len(ts), N, 4] at steps ts (period 10)."""
+    policy = rollout.RandomCBF(key)
+    return jax.vmap(lambda t: policy(None, state.replace(t=t)))(ts)
+
+
+@pytest.fixture(scope="module")
+def policy_state(params):
+    return env.reset(jax.random.PRNGKey(0), params)
+
+
+def test_random_cbf_within_ranges_and_linear_uniform(policy_state):
+    key = rollout.random_policy_keys([0])[0]
+    draws = np.asarray(_random_draws(key, policy_state, jnp.arange(0, 2000, 10)))
+    assert draws.shape == (200, 3, 4) and draws.dtype == np.float32
+    zeta, eta = draws[..., :2], draws[..., 2:]
+    assert zeta.min() >= ZETA_LO and zeta.max() <= ZETA_HI
+    assert eta.min() >= ETA_LO and eta.max() <= ETA_HI
+    # Uniform on the linear ranges (1200 draws each): mean ~5.05 (a log-uniform zeta would
+    # average ~2.15) and ~1.5, both ends reached.
+    assert zeta.mean() == pytest.approx((ZETA_LO + ZETA_HI) / 2, abs=0.35)
+    assert eta.mean() == pytest.approx(1.5, abs=0.035)
+    assert zeta.min() < 0.6 and zeta.max() > 9.5 and eta.min() < 1.05 and eta.max() > 1.95
+
+
+def test_random_cbf_held_for_a_period_and_redrawn(policy_state):
+    key = rollout.random_policy_keys([0])[0]
+    draws = np.asarray(_random_draws(key, policy_state, jnp.arange(40)))
+    blocks = draws.reshape(4, 10, 3, 4)
+    # Constant within each period of 10 steps...
+    np.testing.assert_array_equal(blocks, np.broadcast_to(blocks[:, :1], blocks.shape))
+    # ... and every value changes from one period to the next.
+    assert np.all(blocks[1:, 0] != blocks[:-1, 0])
+    # Different across agents and across the four components.
+    first = blocks[0, 0]
+    assert np.all(first[0] != first[1]) and np.all(first[1] != first[2])
+    assert first[0, 0] != first[0, 1] and first[0, 2] != first[0, 3]
+    # Deterministic for a key, different for another key.
+    np.testing.assert_array_equal(draws, _random_draws(key, policy_state, jnp.arange(40)))
+    other = np.asarray(_random_draws(rollout.random_policy_keys([1])[0], policy_state,
+                                     jnp.arange(40)))
+    assert np.all(other != draws)
+    # The per-step key is ignored.
+    policy = rollout.RandomCBF(key)
+    np.testing.assert_array_equal(policy(jax.random.PRNGKey(5), policy_state),
+                                  policy(jax.random.PRNGKey(6), policy_state))
+
+
+def test_random_cbf_period_is_a_static_field(policy_state):
+    key = rollout.random_policy_keys([0])[0]
+    policy = rollout.RandomCBF(key, period=3)
+    assert jax.tree.leaves(policy) == [key]  # period is not a pytree leaf
+    at = lambda t: np.asarray(policy(None, policy_state.replace(t=jnp.int32(t))))
+    np.testing.assert_array_equal(at(0), at(2))
+    assert np.all(at(2) != at(3))
+    np.testing.assert_array_equal(at(3), at(5))
+    # Period 10 at step 3 is period 3's step 0: the same fold_in(key, 0) draw.
+    np.testing.assert_array_equal(at(0), rollout.RandomCBF(key)(None, policy_state))
+
+
+def test_random_policy_keys_differ_from_the_episode_keys():
+    seeds = [0, 1, 7]
+    keys = np.asarray(rollout.random_policy_keys(seeds))
+    assert keys.shape == (3, 2)
+    for seed, key in zip(seeds, keys, strict=True):
+        episode_key = jax.random.PRNGKey(seed)
+        np.testing.assert_array_equal(key, jax.random.fold_in(episode_key, 1))
+        assert not np.array_equal(key, episode_key)
+        reset_key = jax.random.split(episode_key)[0]  # what rollout resets the layout with
+        assert not np.array_equal(key, reset_key)
+    assert len({tuple(k) for k in keys}) == 3
+
+
+def test_random_cbf_rollouts_match_single_rollouts(params):
+    seeds = [0, 1]
+    keys, policy_keys = rollout.episode_keys(seeds), rollout.random_policy_keys(seeds)
+    batch, batch_metrics = rollout.compiled_random_cbf_rollouts(keys, policy_keys, params,
+                                                                num_steps=NUM_STEPS)
+    assert batch.positions.shape[:2] == (2, NUM_STEPS + 1)
+    for s in range(2):
+        policy = rollout.RandomCBF(policy_keys[s])
+        single = rollout.compiled_rollout(keys[s], params, policy, NUM_STEPS)
+        t = int(single.length)
+        assert int(batch.length[s]) == t
+        np.testing.assert_allclose(batch.positions[s], single.positions, atol=1e-6)
+        np.testing.assert_array_equal(batch.cbf_params[s], single.cbf_params)
+        for key, value in rollout.trajectory_metrics(single, params).items():
+            np.testing.assert_allclose(batch_metrics[key][s], value, atol=1e-6, err_msg=key)
+        # The parameters applied at step t are the policy's draw for t.
+        state0 = env.reset(jax.random.split(keys[s])[0], params)
+        expected = _random_draws(policy_keys[s], state0, jnp.arange(NUM_STEPS))
+        np.testing.assert_array_equal(np.asarray(single.cbf_params)[:t],
+                                      np.asarray(expected)[:t])
+    with pytest.raises(ValueError, match="period"):
+        rollout.random_cbf_rollouts(keys, policy_keys, params, NUM_STEPS, period=0)
+
+
+def test_cli_random_policy(tmp_path, tiny_file, capsys):
+    out = tmp_path / "r.npz"
+    code = rollout.main(["--scenario-file", str(tiny_file), "--policy", "random", "--seed",
+                         "3", "--max-steps", "25", "--out", str(out)])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    printed = json.loads(captured.out.strip().splitlines()[-1])
+    assert printed["policy"] == "random" and printed["period"] == 10
+    assert "cbf_params" not in printed
+    rec = records.load_rollout(out)
+    theta = rec["cbf_params"]
+    t = theta.shape[0]
+    assert t == printed["steps"] == 25  # the 2 m head-on swap does not finish in 25 steps
+    assert theta[..., :2].min() >= ZETA_LO and theta[..., :2].max() <= ZETA_HI
+    assert theta[..., 2:].min() >= ETA_LO and theta[..., 2:].max() <= ETA_HI
+    np.testing.assert_array_equal(theta[:10], np.broadcast_to(theta[0], (10, *theta.shape[1:])))
+    np.testing.assert_array_equal(theta[10:20], np.broadcast_to(theta[10], (10,
+                                                                            *theta.shape[1:])))
+    assert np.all(theta[10] != theta[0]) and np.all(theta[20] != theta[10])
+    # The draws of the documented policy key of seed 3.
+    policy = rollout.RandomCBF(rollout.random_policy_keys([3])[0])
+    state = env.EnvState(positions=jnp.zeros((2, 2)), velocities=jnp.zeros((2, 2)),
+                         goals=jnp.zeros((2, 2)), starts=jnp.zeros((2, 2)),
+                         obstacles=jnp.zeros((1, 2)), reached=jnp.zeros(2, bool),
+                         t=jnp.int32(0), done=jnp.array(False))
+    np.testing.assert_allclose(theta[0], policy(None, state), rtol=1e-7)
+    assert metrics.metrics_from_record(rec)["steps_to_goal"] == 25
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--policy", "random", "--zeta", "1"], "--zeta"),
+    (["--policy", "random", "--eta-o", "1.5"], "--eta-o"),
+    (["--policy", "fixed", "--eta", "1"], "--zeta"),
+    (["--zeta", "1"], "--eta"),
+])
+def test_cli_policy_flags_refused(tmp_path, tiny_file, argv, flag, capsys):
+    out = tmp_path / "r.npz"
+    code = rollout.main(["--scenario-file", str(tiny_file), "--max-steps", "2", "--out",
+                         str(out), *argv])
+    captured = capsys.readouterr()
+    assert code == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and flag in lines[0], lines
+    assert captured.out == "" and not out.exists()
