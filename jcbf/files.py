@@ -26,6 +26,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None],
     except OSError as err:
         raise InputError(f"cannot write {what} '{path}': {err.strerror}") from None
     try:
+        # mkstemp creates the file 0600; give it the permissions an open() would.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         with os.fdopen(fd, "wb") as fh:
             write(fh)
         os.replace(tmp, path)
