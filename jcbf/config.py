@@ -57,6 +57,9 @@ class ControllerConfig:
     eps: float = 1.0  # CLF decay rate
     goal_tol: float = 0.1  # m
     beta: float = 1.0  # weight of the infeasibility penalty in the reward
+    # Optional shaping (DESIGN 1), off in the paper's reward: subtracted from an agent's
+    # reward on every step that ends with it overlapping another agent or an obstacle.
+    collision_penalty: float = 0.0
     solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
 
     def __post_init__(self):
@@ -66,6 +69,9 @@ class ControllerConfig:
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
         if not (math.isfinite(self.beta) and self.beta >= 0):
             raise ValueError(f"beta must be a non-negative finite number, got {self.beta}")
+        if not (math.isfinite(self.collision_penalty) and self.collision_penalty >= 0):
+            raise ValueError("collision_penalty must be a non-negative finite number, "
+                             f"got {self.collision_penalty}")
 
 
 def to_jsonable(obj: Any) -> Any:

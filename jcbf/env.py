@@ -8,7 +8,9 @@ with fewer agents or obstacles are padded and masked, so they batch together.
 Per-agent reward at step t (DESIGN 1, with the paper's sign slip fixed):
 ``r_i = (d_i - p_i(t)) / ||d_i - p_i(t)|| . u_i(t) + beta * r_infs``, ``r_infs = -1`` when
 agent i's QP was not solved at t, and 0 for agents that had already reached their goal.
-u_i(t) is the control applied at t, i.e. the velocity v_i(t+1) it produces.
+u_i(t) is the control applied at t, i.e. the velocity v_i(t+1) it produces. The optional
+shaping term ``- collision_penalty * c_i(t+1)`` (``c_i`` = agent i overlaps another agent
+or an obstacle) is off by default (``ControllerConfig.collision_penalty = 0``).
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ class EnvParams:
     eps: jax.Array
     goal_tol: jax.Array
     beta: jax.Array
+    collision_penalty: jax.Array
     num_agents: int = struct.field(pytree_node=False, default=0)
     num_obstacles: int = struct.field(pytree_node=False, default=0)
     solver: SolverConfig = struct.field(pytree_node=False, default=SolverConfig())
@@ -106,7 +109,7 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
                               jnp.int32),
         dt=f32(config.dt), u_max=f32(config.u_max), sigma=f32(config.sigma),
         xi=f32(config.xi), eps=f32(config.eps), goal_tol=f32(config.goal_tol),
-        beta=f32(config.beta),
+        beta=f32(config.beta), collision_penalty=f32(config.collision_penalty),
         num_agents=n_pad, num_obstacles=m_pad, solver=config.solver,
     )
 
@@ -162,12 +165,27 @@ def _reached(positions, goals, params: EnvParams) -> jax.Array:
     return close | ~params.agent_mask
 
 
+def in_collision(positions, obstacles, params: EnvParams) -> jax.Array:
+    """[N] bool: agent i overlaps another real agent or a real obstacle (padding never)."""
+    n = positions.shape[0]
+    r, ro = params.agent_radii, params.obstacle_radii
+    am, om = params.agent_mask, params.obstacle_mask
+    d_aa = safe_norm(pairwise_offsets(positions, positions))
+    d_ao = safe_norm(pairwise_offsets(positions, obstacles))
+    pair = am[:, None] & am[None, :] & ~jnp.eye(n, dtype=bool)
+    hit_agent = jnp.any(pair & (d_aa < r[:, None] + r[None, :]), axis=1)
+    hit_obstacle = jnp.any(am[:, None] & om[None, :] & (d_ao < r[:, None] + ro[None, :]),
+                           axis=1)
+    return hit_agent | hit_obstacle
+
+
 def step(state: EnvState, cbf_params: jax.Array, params: EnvParams):
     """One control step for all agents.
 
     cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent.
     Returns (state, reward [N], done [], info) with info = {"controls" [N, 2],
-    "status" [N] int32, "feasible" [N] bool, "delta" [N]}. Team reward is reward.sum().
+    "status" [N] int32, "feasible" [N] bool, "delta" [N], "collided" [N] bool (after
+    the step)}. Team reward is reward.sum().
     """
     controls = clf_cbf_controls(state, cbf_params, params)
     u = controls.u
@@ -178,7 +196,9 @@ def step(state: EnvState, cbf_params: jax.Array, params: EnvParams):
     nav = jnp.sum(direction * u, axis=-1)
     infeasible = ~controls.feasible
     was_active = ~state.reached
-    reward = jnp.where(was_active, nav - params.beta * infeasible, 0.0)
+    collided = in_collision(positions, state.obstacles, params)
+    reward = jnp.where(was_active, nav - params.beta * infeasible
+                       - params.collision_penalty * collided, 0.0)
 
     reached = state.reached | _reached(positions, state.goals, params)
     t = state.t + 1
@@ -186,5 +206,5 @@ def step(state: EnvState, cbf_params: jax.Array, params: EnvParams):
     new_state = state.replace(positions=positions, velocities=u, reached=reached, t=t,
                               done=done)
     info = {"controls": u, "status": controls.status, "feasible": controls.feasible,
-            "delta": controls.delta}
+            "delta": controls.delta, "collided": collided}
     return new_state, reward, done, info
