@@ -258,6 +258,32 @@ def plot_scenario(scenario, out_path: str | os.PathLike, sigma: float | None = N
     return _save_png(fig, out_path)
 
 
+def plot_learning_curve(rows: list[Mapping[str, float]], out_path: str | os.PathLike,
+                        title: str | None = None) -> Path:
+    """Training curves from metrics.csv rows (dicts with env_steps and metric columns).
+
+    Top: mean team return of the episodes finished in each update; bottom: episode
+    success rate, SPL and infeasible rate. Updates in which no episode finished are gaps.
+    """
+    column = lambda key: np.array([float(r.get(key, "nan")) for r in rows], dtype=float)
+    steps = column("env_steps")
+    fig = _new_figure((7.0, 5.5))
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    top.plot(steps, column("episode_return"), color="C0")
+    top.set_ylabel("episode team return")
+    top.grid(alpha=0.3)
+    for key, label, color in (("episode_success", "episode success", "C2"),
+                              ("spl", "SPL", "C1"), ("infeasible_rate", "infeasible rate", "C3")):
+        bottom.plot(steps, column(key), label=label, color=color)
+    bottom.set_ylim(-0.02, 1.02)
+    bottom.set_xlabel("environment steps")
+    bottom.legend(loc="lower right", fontsize=8)
+    bottom.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    return _save_png(fig, out_path)
+
+
 class _Parser(argparse.ArgumentParser):
     """Usage errors become InputError, hence one line on stderr and exit 2 via cli_main."""
 

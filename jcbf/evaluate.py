@@ -1,0 +1,176 @@
+"""Evaluate a trained CBF-tuning policy: rollout files, eval.json, figures.
+
+Command line::
+
+    python -m jcbf.evaluate --checkpoint RUN_DIR (--scenario NAME | --scenario-file F) \
+        [--episodes 20] [--first-seed 0] [--step K] [--stochastic] [--solver exact|osqp] \
+        --out DIR
+
+Episode e plays the layout of seed ``first_seed + e`` (:func:`jcbf.rollout.episode_keys`,
+the same seeds as ``jcbf.sweep``), with the policy's mean parameters unless
+``--stochastic``. The policy is one GNN shared by all agents, so it runs on scenarios of
+any size, not only the one it was trained on. DIR receives:
+
+    eval.json              mean and std of every metric, per-episode metrics, provenance
+    episode_SSS.npz        one rollout file per episode (DESIGN 4)
+    episode_SSS.png        trajectories and CBF-parameter traces (first --figures episodes)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jcbf import checkpoint, env, metrics, plot, policy, records, rollout
+from jcbf.config import SOLVERS, SolverConfig, to_jsonable
+from jcbf.errors import InputError, cli_main
+from jcbf.files import atomic_write, check_writable
+from jcbf.policy import PolicyConfig
+from jcbf.scenarios import add_scenario_arguments, scenario_from_args
+
+
+def _policy_rollouts(keys, env_params, online: policy.OnlineCBF, num_steps: int):
+    def one(key):
+        traj = rollout.rollout(key, env_params, online, num_steps)
+        return traj, rollout.trajectory_metrics(traj, env_params)
+
+    return jax.vmap(one)(keys)
+
+
+compiled_policy_rollouts = jax.jit(_policy_rollouts, static_argnames="num_steps")
+
+
+def policy_rollouts(net_params, policy_config: PolicyConfig, env_params: env.EnvParams,
+                    seeds, deterministic: bool = True):
+    """Episodes of the trained policy for the given seeds, in one compiled call.
+
+    Returns (Trajectory [S], metrics dict of [S] arrays); the episodes are max_steps long
+    (frozen after done), trimmed when written.
+    """
+    online = policy.OnlineCBF(net_params=net_params, env_params=env_params,
+                              config=policy_config, deterministic=deterministic)
+    keys = rollout.episode_keys(seeds)
+    return compiled_policy_rollouts(keys, env_params, online, int(env_params.max_steps))
+
+
+def evaluate_and_write(net_params, policy_config: PolicyConfig, env_params: env.EnvParams,
+                       seeds, out_dir: Path, meta: dict | None = None,
+                       deterministic: bool = True, figures: int = 3) -> dict:
+    """Run the episodes and write eval.json, the rollout files and figures into out_dir."""
+    seeds = [int(s) for s in seeds]
+    out_dir = Path(out_dir)
+    t0 = time.perf_counter()
+    trajs, per_episode = jax.block_until_ready(
+        policy_rollouts(net_params, policy_config, env_params, seeds, deterministic))
+    seconds = time.perf_counter() - t0
+    per_episode = jax.device_get(per_episode)
+    for e, seed in enumerate(seeds):
+        traj = jax.tree.map(lambda x, e=e: x[e], trajs)
+        record = rollout.to_record(traj, env_params)
+        records.save_rollout(out_dir / f"episode_{seed:03d}.npz", record)
+        if e < figures:
+            plot.plot_rollout(record, out_dir / f"episode_{seed:03d}.png",
+                              title=f"seed {seed}: success {per_episode['success'][e]:.2f}, "
+                                    f"SPL {per_episode['spl'][e]:.2f}")
+    result = dict(meta or {})
+    result.update(
+        seeds=seeds, deterministic=deterministic, wall_s=round(seconds, 3),
+        metrics=metrics.summarize(per_episode),
+        per_episode=[{k: float(v[e]) for k, v in per_episode.items()}
+                     for e in range(len(seeds))],
+    )
+    text = json.dumps(result, indent=2, sort_keys=True)
+    atomic_write(out_dir / "eval.json", lambda fh: fh.write(text.encode()), "eval.json")
+    return result
+
+
+def load_policy(run_dir: Path, step: int | None = None):
+    """(net_params, policy_config, step) from a run folder's checkpoint (default newest)."""
+    from jcbf import train
+
+    config = train.read_run_config(run_dir)
+    scenario = train.run_scenario(run_dir)
+    env_params = env.make_env_params(scenario, config.controller)
+    target = train.build_runner(config, env_params)
+    ckpt_dir = run_dir / checkpoint.CHECKPOINT_DIR
+    if not ckpt_dir.is_dir():
+        raise InputError(f"--checkpoint: '{run_dir}' has no {checkpoint.CHECKPOINT_DIR}/ folder")
+    mngr = checkpoint.manager(run_dir, create=False)
+    try:
+        if step is None:
+            step, runner = checkpoint.restore_latest(mngr, target)
+        else:
+            if step not in checkpoint.available_steps(mngr):
+                raise InputError(f"--step {step}: no such checkpoint; available: "
+                                 f"{checkpoint.available_steps(mngr)}")
+            step, runner = checkpoint.restore_step(mngr, step, target)
+    finally:
+        mngr.close()
+    return runner.net_params, config.policy, step
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m jcbf.evaluate",
+        description="Evaluate a trained policy: rollout files, eval.json and figures.")
+    parser.add_argument("--checkpoint", required=True, metavar="RUN_DIR",
+                        help="run folder written by jcbf.train")
+    add_scenario_arguments(parser)
+    parser.add_argument("--episodes", type=int, default=20, help="episodes (>= 1)")
+    parser.add_argument("--first-seed", type=int, default=0, help="seed of the first episode")
+    parser.add_argument("--step", type=int, default=None, help="checkpoint step (default newest)")
+    parser.add_argument("--stochastic", action="store_true",
+                        help="sample the CBF parameters instead of using the policy mean")
+    parser.add_argument("--solver", choices=SOLVERS, default=None,
+                        help="QP solver (default: the one the run was trained with)")
+    parser.add_argument("--figures", type=int, default=3, help="episodes to draw (>= 0)")
+    parser.add_argument("--out", required=True, help="output folder")
+    return parser
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.episodes < 1:
+        raise InputError(f"--episodes must be >= 1, got {args.episodes}")
+    if not (0 <= args.first_seed and args.first_seed + args.episodes <= 2**32):
+        raise InputError(f"--first-seed must be in [0, 2**32 - episodes), got {args.first_seed}")
+    if args.figures < 0:
+        raise InputError(f"--figures must be >= 0, got {args.figures}")
+    run_dir = Path(args.checkpoint)
+    scenario = scenario_from_args(args)
+    out_dir = Path(args.out)
+    check_writable(out_dir / "eval.json", "output folder")
+    net_params, policy_config, step = load_policy(run_dir, args.step)
+
+    from jcbf import train
+
+    config = train.read_run_config(run_dir).controller
+    if args.solver is not None:
+        config = dataclasses.replace(config, solver=SolverConfig(name=args.solver))
+    env_params = env.make_env_params(scenario, config)
+    seeds = range(args.first_seed, args.first_seed + args.episodes)
+    result = evaluate_and_write(
+        net_params, policy_config, env_params, seeds, out_dir,
+        meta={"checkpoint": str(run_dir), "step": step, "scenario": scenario.name,
+              "controller": to_jsonable(config)},
+        deterministic=not args.stochastic, figures=args.figures)
+    summary = {k: result["metrics"][k]["mean"] for k in
+               ("episode_success", "success", "spl", "pct_speed", "infeasible_rate",
+                "collisions") if k in result["metrics"]}
+    summary.update(out=str(out_dir), step=step, episodes=args.episodes,
+                   wall_s=result["wall_s"])
+    print(json.dumps(summary, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=4)
+    sys.exit(main())
