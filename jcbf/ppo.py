@@ -348,7 +348,7 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
                                     policy_config)
         updates, opt_state = optimizer.update(grads, opt_state, net_params)
         net_params = optax.apply_updates(net_params, updates)
-        parts["grad_norm"] = optax.global_norm(grads)
+        parts["grad_norm"] = optax.tree.norm(grads)
         return (net_params, opt_state), parts
 
     def epoch(carry, key):

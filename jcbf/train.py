@@ -300,12 +300,23 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
         raise InputError(f"{flag}: {err}" if flag else str(err)) from None
 
 
+def _flatten(tree: dict, prefix: str = "") -> dict:
+    """{"ppo": {"num_envs": 4}} -> {"ppo.num_envs": 4}."""
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
 def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig) -> TrainConfig:
     """On resume only --updates may change; any other differing flag is an error."""
     wanted = config_from_args(args, saved)
     allowed = dataclasses.replace(saved, updates=wanted.updates)
     if wanted != allowed:
-        theirs, ours = to_jsonable(wanted), to_jsonable(saved)
+        theirs, ours = _flatten(to_jsonable(wanted)), _flatten(to_jsonable(saved))
         diff = [k for k in ours if ours[k] != theirs[k] and k != "updates"]
         raise InputError(f"--resume uses the run's saved config; these flags differ from it: "
                          f"{', '.join(diff)} (start a new --out to change them)")
