@@ -370,3 +370,45 @@ def test_padding_size_checks():
     assert p.agent_mask.tolist() == [True, True, False, False]
     assert p.obstacle_mask.tolist() == [True, False, False]
     assert p.starts.shape == (4, 2) and p.obstacles.shape == (3, 2)
+
+
+# The collision-penalty shaping (off by default): computed here from the distances.
+OVERLAP_SCEN = make_scenario(starts=[[0.0, 0.0], [0.5, 0.0], [3.0, 3.0]],
+                             goals=[[-2.0, 0.0], [2.5, 0.0], [3.0, 1.0]],
+                             obstacles=[[3.0, 1.8], [-5.0, -5.0]])
+
+
+def overlapping_state(params):
+    # Agents 0 and 1 overlap each other (0.25 < 0.3), agent 2 overlaps obstacle 0
+    # (0.63 < 0.65); placed by hand, since scenarios refuse overlapping starts.
+    from conftest import make_state
+
+    return make_state(params, [[0.0, 0.0], [0.25, 0.0], [3.0, 2.43]], OVERLAP_SCEN.goals,
+                      OVERLAP_SCEN.obstacles)
+
+
+@pytest.mark.parametrize("penalty", [0.0, 1.0, 3.0])
+def test_collision_penalty_is_charged_to_overlapping_agents(jit_step, penalty):
+    params = make_params(OVERLAP_SCEN, collision_penalty=penalty)
+    state = overlapping_state(params)
+    theta = jnp.full((N_AGENTS, 4), 10.0).at[:, 2:].set(1.0)
+    new, reward, _, info = jit_step(state, theta, params)
+    pos = np.asarray(new.positions, np.float64)
+    d01 = np.linalg.norm(pos[0] - pos[1])
+    d2o = np.linalg.norm(pos[2] - np.asarray(OVERLAP_SCEN.obstacles[0]))
+    expected_hit = np.array([d01 < 0.3, d01 < 0.3, d2o < 0.65])
+    np.testing.assert_array_equal(np.asarray(info["collided"]), expected_hit)
+    assert expected_hit.any()
+    u = np.asarray(info["controls"])
+    nav = nav_reward(np.asarray(state.positions), OVERLAP_SCEN.goals, u)
+    expected = nav - ~np.asarray(info["feasible"]) - penalty * expected_hit
+    np.testing.assert_allclose(np.asarray(reward), expected, atol=1e-5)
+
+
+def test_padding_never_collides(jit_step):
+    scen = make_scenario(starts=[[0.0, 0.0]], goals=[[1.0, 0.0]])
+    params = make_params(scen, collision_penalty=1.0)
+    state = env.reset(jax.random.PRNGKey(0), params)
+    _, reward, _, info = jit_step(state, ONES, params)
+    assert not np.asarray(info["collided"]).any()
+    np.testing.assert_array_equal(np.asarray(reward)[1:], 0.0)
