@@ -406,6 +406,16 @@ def env_mesh(devices=None) -> Mesh:
     return Mesh(np.asarray(devices), ("env",))
 
 
+def _place(tree, sharding):
+    """Host copies of `tree`'s leaves laid out by `sharding`, built shard by shard from
+    the (identical) host value, so it also works when the mesh spans several processes."""
+    def one(x):
+        host = np.asarray(x)
+        return jax.make_array_from_callback(host.shape, sharding, lambda index: host[index])
+
+    return jax.tree.map(one, tree)
+
+
 def shard_runner(runner: RunnerState, mesh: Mesh) -> RunnerState:
     """Place the environment axis of env_state/stats across the mesh; replicate the rest.
 
@@ -414,10 +424,10 @@ def shard_runner(runner: RunnerState, mesh: Mesh) -> RunnerState:
     split = NamedSharding(mesh, PartitionSpec("env"))
     replicated = NamedSharding(mesh, PartitionSpec())
     return runner.replace(
-        net_params=jax.device_put(runner.net_params, replicated),
-        opt_state=jax.device_put(runner.opt_state, replicated),
-        env_state=jax.device_put(runner.env_state, split),
-        stats=jax.device_put(runner.stats, split),
-        key=jax.device_put(runner.key, replicated),
-        update=jax.device_put(runner.update, replicated),
+        net_params=_place(runner.net_params, replicated),
+        opt_state=_place(runner.opt_state, replicated),
+        env_state=_place(runner.env_state, split),
+        stats=_place(runner.stats, split),
+        key=_place(runner.key, replicated),
+        update=_place(runner.update, replicated),
     )

@@ -125,16 +125,19 @@ class MetricsLog:
     resumed) are dropped first, so the log matches the resumed run exactly.
     """
 
-    def __init__(self, run_dir: Path, resume_from: int):
+    def __init__(self, run_dir: Path, resume_from: int, write: bool = True):
         from tensorboardX import SummaryWriter
 
         self.path = run_dir / METRICS_FILE
+        self.write = write
         self.rows: list[dict] = []
         if resume_from > 0 and self.path.exists():
             with self.path.open(newline="") as fh:
                 self.rows = [r for r in csv.DictReader(fh) if int(r["update"]) <= resume_from]
-        self._rewrite()
-        self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=resume_from or None)
+        self.writer = None
+        if write:
+            self._rewrite()
+            self.writer = SummaryWriter(str(run_dir / "tb"), purge_step=resume_from or None)
 
     def _rewrite(self):
         if not self.rows:
@@ -149,6 +152,8 @@ class MetricsLog:
     def append(self, row: dict):
         first = not self.rows
         self.rows.append(row)
+        if not self.write:
+            return
         if first:
             self._rewrite()
         else:
@@ -159,8 +164,9 @@ class MetricsLog:
                 self.writer.add_scalar(f"train/{key}", value, int(row["update"]))
 
     def close(self):
-        self.writer.flush()
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.flush()
+            self.writer.close()
 
 
 def build_runner(config: TrainConfig, env_params: env.EnvParams, mesh=None):
@@ -189,9 +195,12 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
 
     update_fn, compile_s = ppo.compile_update(runner, env_params, config.ppo, config.policy)
     steps_per_update = config.ppo.num_envs * config.ppo.num_steps
-    log = MetricsLog(run_dir, start)
-    bar = tqdm(total=config.updates, initial=start, disable=not progress, unit="update",
-               dynamic_ncols=True, file=sys.stderr)
+    # With several processes (jax.distributed) only the first writes logs and figures;
+    # orbax coordinates the checkpoint writes itself.
+    primary = jax.process_index() == 0
+    log = MetricsLog(run_dir, start, write=primary)
+    bar = tqdm(total=config.updates, initial=start, disable=not (progress and primary),
+               unit="update", dynamic_ncols=True, file=sys.stderr)
     bar.write(f"compiled the update in {compile_s:.1f} s; "
               f"{steps_per_update} env-steps per update on {num_devices} device(s)")
     try:
@@ -220,11 +229,14 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
 
     from jcbf import evaluate, plot
 
+    if not primary:
+        return runner, log.rows
     if log.rows:
         plot.plot_learning_curve(log.rows, run_dir / "learning_curve.png",
                                  title=f"PPO on {scenario.name}")
     if evaluate_at_end and config.eval_episodes > 0:
-        evaluate.evaluate_and_write(runner.net_params, config.policy, env_params,
+        net_params = jax.device_get(runner.net_params)  # replicated: a host copy
+        evaluate.evaluate_and_write(net_params, config.policy, env_params,
                                     seeds=range(config.eval_episodes), out_dir=run_dir / "eval",
                                     meta={"run": str(run_dir), "update": config.updates,
                                           "scenario": scenario.name})
@@ -258,6 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its latest checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--distributed", action="store_true",
+                        help="multi-host: call jax.distributed.initialize() first (cluster "
+                             "settings from the environment); see README, Training")
     return parser
 
 
@@ -332,6 +347,8 @@ def _has_checkpoints(run_dir: Path) -> bool:
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.distributed:
+        jax.distributed.initialize()
     run_dir = Path(args.out)
     if args.resume:
         if not (run_dir / CONFIG_FILE).exists():
