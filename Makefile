@@ -31,11 +31,12 @@ bench: $(STAMP)
 	mkdir -p results/bench
 	$(PY) -m jcbf.bench qp --json results/bench/qp.json
 
-## PPO training on poc with the default config. The trainer is not built yet (issue 4):
-## until it lands this target says so and fails.
+## PPO training on poc with the default config (run folder runs/poc; add --resume by hand
+## to continue it). RUN_DIR and TRAIN_FLAGS override, e.g. TRAIN_FLAGS="--updates 300".
+RUN_DIR ?= runs/poc
+TRAIN_FLAGS ?=
 train: $(STAMP)
-	@$(PY) -c "import importlib.util, sys; importlib.util.find_spec('jcbf.train') or sys.exit('jcbf.train is not implemented yet: the PPO trainer is issue 4')"
-	$(PY) -m jcbf.train --scenario poc --out runs/poc
+	$(PY) -m jcbf.train --scenario poc --out $(RUN_DIR) $(TRAIN_FLAGS)
 
 ## Scenario pictures and the fixed-CBF (1, 1) table and rollouts shown in the README.
 figures: $(STAMP)

@@ -66,7 +66,7 @@ class TrainConfig:
     scenario: str | None = "poc"
     scenario_file: str | None = None
     seed: int = 0
-    updates: int = 60
+    updates: int = 150
     checkpoint_every: int = 10
     keep_checkpoints: int = 3
     eval_episodes: int = 20
@@ -75,7 +75,7 @@ class TrainConfig:
     # The paper's reward plus a collision penalty: without it PPO learns aggressive
     # parameters that shave the discrete-time safety margin (README, Training).
     controller: ControllerConfig = dataclasses.field(
-        default_factory=lambda: ControllerConfig(collision_penalty=1.0))
+        default_factory=lambda: ControllerConfig(collision_penalty=5.0))
 
     def __post_init__(self):
         if not 0 <= self.seed < 2**32:
@@ -257,14 +257,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="run folder")
     parser.add_argument("--num-envs", type=int, help="parallel environments E (default 64)")
     parser.add_argument("--num-steps", type=int, help="rollout steps per update (default 128)")
-    parser.add_argument("--updates", type=int, help="PPO updates in total (default 60)")
+    parser.add_argument("--updates", type=int, help="PPO updates in total (default 150)")
     parser.add_argument("--seed", type=int, help="training seed (default 0)")
     parser.add_argument("--solver", choices=SOLVERS, help="QP solver (default exact)")
     parser.add_argument("--checkpoint-every", type=int, help="updates between checkpoints")
     parser.add_argument("--eval-episodes", type=int, help="evaluation episodes at the end")
     parser.add_argument("--learning-rate", type=float, help="Adam learning rate")
     parser.add_argument("--collision-penalty", type=float,
-                        help="reward shaping per colliding agent-step (default 1; 0 = paper)")
+                        help="reward shaping per colliding agent-step (default 5; 0 = paper)")
     parser.add_argument("--paper-features", action="store_true", default=None,
                         help="paper-exact GNN inputs: no ego features, relative states only")
     parser.add_argument("--resume", action="store_true",

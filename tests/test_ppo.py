@@ -18,7 +18,7 @@ SCENARIO = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
                          [[0.0, 0.0]], max_steps=5, perturb=0.1)
 PPO_CONFIG = ppo.PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2)
 POLICY_CONFIG = PolicyConfig(hidden=16)
-ENV_PARAMS = env.make_env_params(SCENARIO, ControllerConfig(collision_penalty=1.0))
+ENV_PARAMS = env.make_env_params(SCENARIO, ControllerConfig(collision_penalty=5.0))
 
 
 def naive_gae(rewards, values, terminals, last_values, gamma, lam):

@@ -140,7 +140,7 @@ def test_train_then_evaluate_cli(scenario_file, tmp_path, capsys):
     assert summary["updates"] == 2 and "eval" in summary
     saved = json.loads((run_dir / "config.json").read_text())
     assert saved["ppo"]["num_envs"] == 4 and saved["ppo"]["gamma"] == 0.99
-    assert saved["controller"]["collision_penalty"] == 1.0
+    assert saved["controller"]["collision_penalty"] == 5.0
     for name in ("scenario.json", "metrics.csv", "learning_curve.png", "eval/eval.json",
                  "eval/episode_000.npz", "eval/episode_001.png"):
         assert (run_dir / name).exists(), name
