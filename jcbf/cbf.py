@@ -5,7 +5,9 @@ For agent i with position p_i, goal d_i, radius R_i, and CBF parameters
 
 * CLF ``V_i = ||p_i - d_i||^2``; row ``2 (p_i - d_i)^T u - delta <= -eps V_i``;
 * agent barrier ``h_ij = ||p_i - p_j||^2 - (R_i + R_j)^2``; row
-  ``2 (p_i - p_j)^T u >= 2 (p_i - p_j)^T v_j - zeta_a max(h_ij, 0)^eta_a``;
+  ``2 (p_i - p_j)^T u >= w 2 (p_i - p_j)^T v_j - s zeta_a max(h_ij, 0)^eta_a`` with
+  (w, s) = (1, 1) for DESIGN's neighbour-velocity model and (0, 1/2) for the reciprocal
+  (half-responsibility) model;
 * obstacle barrier ``h_il = ||p_i - o_l||^2 - (R_i + R_l)^2``; row
   ``2 (p_i - o_l)^T u >= - zeta_o max(h_il, 0)^eta_o``.
 
@@ -36,12 +38,14 @@ def class_k(h: jax.Array, zeta, eta) -> jax.Array:
 
 
 def agent_qp(p_i, goal_i, r_i, positions, velocities, agent_radii, agent_nbr,
-             obstacles, obstacle_radii, obstacle_nbr, cbf_params, *, eps, u_max, xi) -> CLFCBFQP:
+             obstacles, obstacle_radii, obstacle_nbr, cbf_params, *, eps, u_max, xi,
+             velocity_weight=1.0, barrier_share=1.0) -> CLFCBFQP:
     """Agent i's QP from what it senses.
 
     Shapes: p_i, goal_i [2]; r_i []; positions, velocities [N, 2]; agent_radii [N];
     agent_nbr [N] bool (False for i itself); obstacles [M, 2]; obstacle_radii [M];
     obstacle_nbr [M] bool; cbf_params [4] = (zeta_a, zeta_o, eta_a, eta_o).
+    velocity_weight, barrier_share: the neighbour model (w, s) of the agent rows.
     """
     zeta_a, zeta_o, eta_a, eta_o = cbf_params[0], cbf_params[1], cbf_params[2], cbf_params[3]
     to_goal = p_i - goal_i
@@ -53,7 +57,8 @@ def agent_qp(p_i, goal_i, r_i, positions, velocities, agent_radii, agent_nbr,
     off_a = p_i - positions
     h_a = barrier(p_i, positions, r_i, agent_radii)
     g_a = -2.0 * off_a
-    rhs_a = -2.0 * jnp.sum(off_a * velocities, axis=-1) + class_k(h_a, zeta_a, eta_a)
+    rhs_a = (-2.0 * velocity_weight * jnp.sum(off_a * velocities, axis=-1)
+             + barrier_share * class_k(h_a, zeta_a, eta_a))
 
     off_o = p_i - obstacles
     h_o = barrier(p_i, obstacles, r_i, obstacle_radii)

@@ -22,6 +22,8 @@ ETA_RANGE = (1.0, 2.0)
 CBF_PARAM_NAMES = ("zeta_a", "zeta_o", "eta_a", "eta_o")
 
 SOLVERS = ("osqp", "exact")
+# How an agent's CBF row treats a neighbouring agent (ControllerConfig.neighbour_model).
+NEIGHBOUR_MODELS = ("velocity", "reciprocal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +62,11 @@ class ControllerConfig:
     # Optional shaping (DESIGN 1), off in the paper's reward: subtracted from an agent's
     # reward on every step that ends with it overlapping another agent or an obstacle.
     collision_penalty: float = 0.0
+    # "velocity" (DESIGN 1, the paper): agent i predicts that neighbour j keeps its last
+    # velocity v_j and takes the whole barrier decrease, 2 (p_i - p_j)^T (u_i - v_j) >=
+    # -zeta_a h^eta_a. "reciprocal": no prediction, each agent of a pair takes half,
+    # 2 (p_i - p_j)^T u_i >= -zeta_a h^eta_a / 2 (the switchable remedy of README, Safety).
+    neighbour_model: str = "velocity"
     solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
 
     def __post_init__(self):
@@ -69,6 +76,9 @@ class ControllerConfig:
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
         if not (math.isfinite(self.beta) and self.beta >= 0):
             raise ValueError(f"beta must be a non-negative finite number, got {self.beta}")
+        if self.neighbour_model not in NEIGHBOUR_MODELS:
+            raise ValueError(f"neighbour_model must be one of {NEIGHBOUR_MODELS}, "
+                             f"got {self.neighbour_model!r}")
         if not (math.isfinite(self.collision_penalty) and self.collision_penalty >= 0):
             raise ValueError("collision_penalty must be a non-negative finite number, "
                              f"got {self.collision_penalty}")

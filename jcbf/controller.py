@@ -43,6 +43,8 @@ def agent_problems(state, cbf_params: jax.Array, params) -> qp.CLFCBFQP:
     build = lambda p_i, d_i, r_i, nbr_a, nbr_o, theta: agent_qp(
         p_i, d_i, r_i, p, state.velocities, params.agent_radii, nbr_a, state.obstacles,
         params.obstacle_radii, nbr_o, theta, eps=params.eps, u_max=params.u_max, xi=params.xi,
+        velocity_weight=params.neighbour_velocity_weight,
+        barrier_share=params.agent_barrier_share,
     )
     return jax.vmap(build)(p, state.goals, params.agent_radii, agent_nbr, obstacle_nbr,
                            cbf_params)

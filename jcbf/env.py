@@ -36,7 +36,9 @@ class EnvParams:
 
     starts, goals [N, 2]; obstacles [M, 2]; agent_radii [N]; obstacle_radii [M];
     agent_mask [N], obstacle_mask [M] bool (False = padding); the scalars of
-    ControllerConfig; perturbation half-widths (m); max_steps (int32).
+    ControllerConfig; perturbation half-widths (m); max_steps (int32); the neighbour model
+    as the weights (neighbour_velocity_weight, agent_barrier_share): (1, 1) "velocity",
+    (0, 1/2) "reciprocal".
     """
 
     starts: jax.Array
@@ -58,6 +60,8 @@ class EnvParams:
     goal_tol: jax.Array
     beta: jax.Array
     collision_penalty: jax.Array
+    neighbour_velocity_weight: jax.Array
+    agent_barrier_share: jax.Array
     num_agents: int = struct.field(pytree_node=False, default=0)
     num_obstacles: int = struct.field(pytree_node=False, default=0)
     solver: SolverConfig = struct.field(pytree_node=False, default=SolverConfig())
@@ -110,6 +114,9 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
         dt=f32(config.dt), u_max=f32(config.u_max), sigma=f32(config.sigma),
         xi=f32(config.xi), eps=f32(config.eps), goal_tol=f32(config.goal_tol),
         beta=f32(config.beta), collision_penalty=f32(config.collision_penalty),
+        # The neighbour model as two weights of the agent rows (see jcbf.cbf.agent_qp).
+        neighbour_velocity_weight=f32(1.0 if config.neighbour_model == "velocity" else 0.0),
+        agent_barrier_share=f32(1.0 if config.neighbour_model == "velocity" else 0.5),
         num_agents=n_pad, num_obstacles=m_pad, solver=config.solver,
     )
 

@@ -148,3 +148,17 @@ def test_rows_hand_case():
     # CLF: 2 (p - d) = (-6, 0), -eps V = -9.
     np.testing.assert_allclose(prob.clf_a, [-6.0, 0.0])
     np.testing.assert_allclose(prob.clf_b, -9.0)
+
+
+def test_reciprocal_rows_drop_the_velocity_and_halve_the_barrier_term():
+    # The hand case above under the reciprocal model: 2 (-1) u_x >= -(2 (1 - 0.09)) / 2,
+    # i.e. 2 u_x <= 0.91 whatever the neighbour's velocity; the obstacle row is unchanged.
+    args = (jnp.zeros(2), jnp.array([3.0, 0.0]), 0.15, jnp.array([[1.0, 0.0]]),
+            jnp.array([[-0.5, 0.0]]), jnp.array([0.15]), jnp.array([True]),
+            jnp.array([[0.0, -1.0]]), jnp.array([0.5]), jnp.array([True]),
+            jnp.array([2.0, 3.0, 1.0, 2.0]))
+    prob = agent_qp(*args, eps=EPS, u_max=U_MAX, xi=XI, velocity_weight=0.0,
+                    barrier_share=0.5)
+    np.testing.assert_allclose(prob.cbf_g[0], [2.0, 0.0])
+    np.testing.assert_allclose(prob.cbf_h[0], 0.91, rtol=1e-6)
+    np.testing.assert_allclose(prob.cbf_h[1], 3.0 * 0.5775**2, rtol=1e-5)
