@@ -176,13 +176,18 @@ def build_runner(config: TrainConfig, env_params: env.EnvParams, mesh=None):
     return ppo.shard_runner(runner, ppo.env_mesh() if mesh is None else mesh)
 
 
-def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool = False,
-          progress: bool = True, evaluate_at_end: bool = True):
-    """Run (or resume) training; returns (runner, list of metric rows)."""
+def _check_devices(config: TrainConfig) -> int:
     num_devices = len(jax.devices())
     if config.ppo.num_envs % num_devices:
         raise InputError(f"--num-envs ({config.ppo.num_envs}) must be divisible by the "
                          f"number of devices ({num_devices})")
+    return num_devices
+
+
+def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool = False,
+          progress: bool = True, evaluate_at_end: bool = True):
+    """Run (or resume) training; returns (runner, list of metric rows)."""
+    num_devices = _check_devices(config)
     env_params = env.make_env_params(scenario, config.controller)
     runner = build_runner(config, env_params)
     mngr = checkpoint.manager(run_dir, config.keep_checkpoints)
@@ -354,6 +359,7 @@ def main(argv: list[str] | None = None) -> int:
         if not (run_dir / CONFIG_FILE).exists():
             raise InputError(f"--resume: nothing to resume in '{run_dir}' (no {CONFIG_FILE})")
         config = _check_resume_flags(args, read_run_config(run_dir))
+        _check_devices(config)
         scenario = run_scenario(run_dir)
         if not _has_checkpoints(run_dir):
             raise InputError(f"--resume: '{run_dir}' has no checkpoint yet")
@@ -361,6 +367,7 @@ def main(argv: list[str] | None = None) -> int:
         config = config_from_args(args, TrainConfig())
         scenario = get_scenario(config.scenario if config.scenario_file is None else None,
                                 config.scenario_file)
+        _check_devices(config)
         check_writable(run_dir / CONFIG_FILE, "run folder")
         if _has_checkpoints(run_dir):  # refuse before overwriting that run's config
             raise InputError(f"'{run_dir}' already holds checkpoints; pass --resume to "

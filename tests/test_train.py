@@ -239,6 +239,9 @@ TWO_DEVICES = textwrap.dedent("""
     err = max(float(np.max(np.abs(a - b))) for a, b in zip(*results))
     print("max_param_diff", err)
     assert err < 1e-4, err
+    # 3 environments cannot be split over 2 devices: a one-line input error, exit 2.
+    assert train.main(["--scenario", "poc", "--out", "/tmp/never", "--num-envs", "3",
+                       "--num-steps", "4", "--no-progress"]) == 2
 """)
 
 

@@ -1,0 +1,182 @@
+"""Every CLI refuses bad input the same way: one line on stderr that names the flag or
+field (and the allowed range), exit status 2, no traceback, nothing written.
+
+One table for all of them (the per-module tests check more of each message).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+from pathlib import Path
+
+import pytest
+
+from jcbf import checkpoint, evaluate, plot, rollout, sweep, train
+
+UNWRITABLE = "/proc/jcbf-cannot-write-here"
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("inputs")
+    (d / "not_json.json").write_text("{ this is not json")
+    (d / "no_goals.json").write_text(json.dumps({"name": "x", "starts": [[0, 0]], "obstacles": []}))
+    (d / "overlap.json").write_text(json.dumps(
+        {"name": "x", "starts": [[0, 0], [0.1, 0]], "goals": [[1, 0], [2, 0]], "obstacles": []}))
+    (d / "on_obstacle.json").write_text(json.dumps(
+        {"name": "x", "starts": [[0, 0]], "goals": [[3, 0]], "obstacles": [[0.2, 0]]}))
+    (d / "bad_radius.json").write_text(json.dumps(
+        {"name": "x", "starts": [[0, 0]], "goals": [[3, 0]], "obstacles": [],
+         "agent_radius": -1}))
+    (d / "nan_start.json").write_text(
+        '{"name": "x", "starts": [[NaN, 0]], "goals": [[3, 0]], "obstacles": []}')
+    (d / "empty_run").mkdir()
+    return d
+
+
+@pytest.fixture(scope="module")
+def corrupt_run(tmp_path_factory):
+    """A real run folder (the tiny training of tests/test_train.py) whose every
+    checkpoint is damaged."""
+    from test_train import CONFIG, SCENARIO
+
+    run_dir = tmp_path_factory.mktemp("corrupt")
+    train.train(CONFIG, SCENARIO, run_dir, progress=False)
+    (run_dir / train.CONFIG_FILE).write_text(train.dump_config(CONFIG))
+    from jcbf.scenarios import scenario_to_json
+
+    (run_dir / train.SCENARIO_FILE).write_text(json.dumps(scenario_to_json(SCENARIO)))
+    for path in (run_dir / checkpoint.CHECKPOINT_DIR).rglob("*"):
+        if path.is_file() and path.stat().st_size > 0 and "metadata" not in path.name:
+            path.write_bytes(b"\0garbage")
+    return run_dir
+
+
+def _fixed(*extra, out="OUT/r.npz"):
+    return ["--scenario", "poc", "--zeta", "1", "--eta", "1", "--out", out, *extra]
+
+
+CASES = [
+    # (id, cli, argv, text the message must contain)
+    ("rollout-unknown-scenario", rollout.main,
+     ["--scenario", "nope", "--zeta", "1", "--eta", "1", "--out", "OUT/r.npz"],
+     "unknown scenario"),
+    ("rollout-missing-file", rollout.main,
+     ["--scenario-file", "FILES/missing.json", "--zeta", "1", "--eta", "1",
+      "--out", "OUT/r.npz"], "missing.json"),
+    ("rollout-not-json", rollout.main,
+     ["--scenario-file", "FILES/not_json.json", "--zeta", "1", "--eta", "1",
+      "--out", "OUT/r.npz"], "JSON"),
+    ("rollout-no-goals", rollout.main,
+     ["--scenario-file", "FILES/no_goals.json", "--zeta", "1", "--eta", "1",
+      "--out", "OUT/r.npz"], "goals"),
+    ("rollout-overlapping-starts", rollout.main,
+     ["--scenario-file", "FILES/overlap.json", "--zeta", "1", "--eta", "1",
+      "--out", "OUT/r.npz"], "overlap"),
+    ("rollout-start-on-obstacle", rollout.main,
+     ["--scenario-file", "FILES/on_obstacle.json", "--zeta", "1", "--eta", "1",
+      "--out", "OUT/r.npz"], "obstacle"),
+    ("rollout-negative-radius", rollout.main,
+     ["--scenario-file", "FILES/bad_radius.json", "--zeta", "1", "--eta", "1",
+      "--out", "OUT/r.npz"], "radi"),
+    ("rollout-nan-start", rollout.main,
+     ["--scenario-file", "FILES/nan_start.json", "--zeta", "1", "--eta", "1",
+      "--out", "OUT/r.npz"], "starts"),
+    ("rollout-zeta-zero", rollout.main, _fixed("--zeta", "0"), "--zeta"),
+    ("rollout-zeta-negative", rollout.main, _fixed("--zeta-a", "-1"), "--zeta-a"),
+    ("rollout-zeta-nan", rollout.main, _fixed("--zeta", "nan"), "--zeta"),
+    ("rollout-eta-below-one", rollout.main, _fixed("--eta", "0.5"), "--eta"),
+    ("rollout-eta-nan", rollout.main, _fixed("--eta-o", "nan"), "--eta-o"),
+    ("rollout-seed-negative", rollout.main, _fixed("--seed", "-1"), "--seed"),
+    ("rollout-seed-too-large", rollout.main, _fixed("--seed", str(2**32)), "--seed"),
+    ("rollout-max-steps-zero", rollout.main, _fixed("--max-steps", "0"), "--max-steps"),
+    ("rollout-out-not-npz", rollout.main, _fixed(out="OUT/r.txt"), "--out"),
+    ("rollout-out-unwritable", rollout.main, _fixed(out=f"{UNWRITABLE}/r.npz"),
+     "cannot write"),
+    ("sweep-zeta-range-zero", sweep.main,
+     ["--scenario", "poc", "--zeta-range", "0", "10", "--out", "OUT/s"], "--zeta-range"),
+    ("sweep-zeta-range-reversed", sweep.main,
+     ["--scenario", "poc", "--zeta-range", "5", "1", "--out", "OUT/s"], "--zeta-range"),
+    ("sweep-eta-range-below-one", sweep.main,
+     ["--scenario", "poc", "--eta-range", "0.5", "2", "--out", "OUT/s"], "--eta-range"),
+    ("sweep-eta-range-nan", sweep.main,
+     ["--scenario", "poc", "--eta-range", "nan", "2", "--out", "OUT/s"], "--eta-range"),
+    ("sweep-grid-zero", sweep.main,
+     ["--scenario", "poc", "--grid", "0", "10", "--out", "OUT/s"], "--grid"),
+    ("sweep-grid-negative", sweep.main,
+     ["--scenario", "poc", "--grid", "10", "-2", "--out", "OUT/s"], "--grid"),
+    ("sweep-seeds-zero", sweep.main,
+     ["--scenario", "poc", "--seeds", "0", "--out", "OUT/s"], "--seeds"),
+    ("sweep-first-seed-negative", sweep.main,
+     ["--scenario", "poc", "--first-seed", "-1", "--out", "OUT/s"], "--first-seed"),
+    ("sweep-out-unwritable", sweep.main,
+     ["--scenario", "poc", "--out", f"{UNWRITABLE}/s"], "cannot write"),
+    ("train-unknown-scenario", train.main, ["--scenario", "nope", "--out", "OUT/t"],
+     "unknown scenario"),
+    ("train-overlapping-file", train.main,
+     ["--scenario-file", "FILES/overlap.json", "--out", "OUT/t"], "overlap"),
+    ("train-num-envs-zero", train.main,
+     ["--scenario", "poc", "--num-envs", "0", "--out", "OUT/t"], "--num-envs"),
+    ("train-updates-zero", train.main,
+     ["--scenario", "poc", "--updates", "0", "--out", "OUT/t"], "--updates"),
+    ("train-seed-negative", train.main,
+     ["--scenario", "poc", "--seed", "-5", "--out", "OUT/t"], "--seed"),
+    ("train-learning-rate-nan", train.main,
+     ["--scenario", "poc", "--learning-rate", "nan", "--out", "OUT/t"], "--learning-rate"),
+    ("train-resume-nothing", train.main, ["--resume", "--out", "FILES/empty_run"],
+     "nothing to resume"),
+    ("train-out-unwritable", train.main, ["--scenario", "poc", "--out", UNWRITABLE],
+     "cannot write"),
+    ("evaluate-missing-checkpoint", evaluate.main,
+     ["--checkpoint", "FILES/no_such_run", "--scenario", "poc", "--out", "OUT/e"],
+     "no_such_run"),
+    ("evaluate-not-a-run", evaluate.main,
+     ["--checkpoint", "FILES/empty_run", "--scenario", "poc", "--out", "OUT/e"],
+     "not a run folder"),
+    ("evaluate-corrupt-checkpoints", evaluate.main,
+     ["--checkpoint", "CORRUPT", "--scenario", "poc", "--out", "OUT/e"],
+     "no readable checkpoint"),
+    ("evaluate-no-such-step", evaluate.main,
+     ["--checkpoint", "CORRUPT", "--step", "99", "--scenario", "poc", "--out", "OUT/e"],
+     "--step"),
+    ("evaluate-episodes-zero", evaluate.main,
+     ["--checkpoint", "CORRUPT", "--episodes", "0", "--scenario", "poc", "--out", "OUT/e"],
+     "--episodes"),
+    ("evaluate-unknown-scenario", evaluate.main,
+     ["--checkpoint", "CORRUPT", "--scenario", "nope", "--out", "OUT/e"],
+     "unknown scenario"),
+    ("plot-out-not-png", plot.main, ["--scenario", "poc", "--out", "OUT/fig.jpg"], ".png"),
+    ("plot-missing-rollout", plot.main, ["FILES/missing.npz", "--out", "OUT/fig.png"],
+     "missing.npz"),
+]
+
+
+@pytest.mark.parametrize("cli, argv, needle", [c[1:] for c in CASES],
+                         ids=[c[0] for c in CASES])
+def test_bad_input_is_one_line_exit_2(cli, argv, needle, files, tmp_path, capsys, request):
+    needs_run = any("CORRUPT" in a for a in argv)
+    run_dir = request.getfixturevalue("corrupt_run") if needs_run else None
+    out = tmp_path / "out"
+    argv = [a.replace("FILES", str(files)).replace("OUT", str(out))
+            .replace("CORRUPT", str(run_dir)) for a in argv]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the damaged checkpoints warn before the error
+        code = cli(argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert err.startswith("error: "), err
+    assert len(err.splitlines()) == 1, err
+    assert "Traceback" not in err
+    assert needle in err, err
+    assert not out.exists() or not any(out.rglob("*.npz")), "nothing is written on bad input"
+
+
+def test_the_table_is_large_enough():
+    assert len(CASES) >= 30
+    assert {c[1] for c in CASES} >= {rollout.main, sweep.main, train.main, evaluate.main}
+
+
+def teardown_module(module):
+    shutil.rmtree(Path("/tmp/never"), ignore_errors=True)
