@@ -2,16 +2,22 @@
 
 Command line::
 
-    python -m jcbf.evaluate --checkpoint RUN_DIR (--scenario NAME | --scenario-file F) \
-        [--episodes 20] [--first-seed 0] [--step K] [--stochastic] [--solver exact|osqp] \
-        --out DIR
+    python -m jcbf.evaluate [--policy online|random] [--checkpoint RUN_DIR] \
+        (--scenario NAME | --scenario-file F) [--episodes 20] [--first-seed 0] [--step K] \
+        [--stochastic] [--solver exact|osqp] --out DIR
 
 Episode e plays the layout of seed ``first_seed + e`` (:func:`jcbf.rollout.episode_keys`,
-the same seeds as ``jcbf.sweep``), with the policy's mean parameters unless
-``--stochastic``. The policy is one GNN shared by all agents, so it runs on scenarios of
-any size, not only the one it was trained on. DIR receives:
+the same seeds as ``jcbf.sweep``). ``--policy online`` (the default) needs
+``--checkpoint`` and plays the trained policy, with its mean parameters unless
+``--stochastic``; the policy is one GNN shared by all agents, so it runs on scenarios of
+any size, not only the one it was trained on. ``--policy random`` plays the random-CBF
+baseline (:class:`jcbf.rollout.RandomCBF`, parameters redrawn every 10 steps, policy keys
+:func:`jcbf.rollout.random_policy_keys` of the seeds, as ``jcbf.sweep --random-baseline``);
+it needs no checkpoint, and with one takes only the run's controller settings (solver,
+reward shaping) from it. DIR receives:
 
-    eval.json              mean and std of every metric, per-episode metrics, provenance
+    eval.json              policy, mean and std of every metric, per-episode metrics,
+                           provenance
     episode_SSS.npz        one rollout file per episode (DESIGN 4)
     episode_SSS.png        trajectories and CBF-parameter traces (first --figures episodes)
 """
@@ -29,7 +35,7 @@ import jax
 import numpy as np
 
 from jcbf import checkpoint, env, metrics, plot, policy, records, rollout
-from jcbf.config import SOLVERS, SolverConfig, to_jsonable
+from jcbf.config import SOLVERS, ControllerConfig, SolverConfig, to_jsonable
 from jcbf.errors import InputError, cli_main
 from jcbf.files import atomic_write, check_writable
 from jcbf.policy import PolicyConfig
@@ -46,6 +52,8 @@ def _policy_rollouts(keys, env_params, online: policy.OnlineCBF, num_steps: int)
 
 compiled_policy_rollouts = jax.jit(_policy_rollouts, static_argnames="num_steps")
 
+POLICIES = ("online", "random")
+
 
 def policy_rollouts(net_params, policy_config: PolicyConfig, env_params: env.EnvParams,
                     seeds, deterministic: bool = True):
@@ -60,16 +68,31 @@ def policy_rollouts(net_params, policy_config: PolicyConfig, env_params: env.Env
     return compiled_policy_rollouts(keys, env_params, online, int(env_params.max_steps))
 
 
-def evaluate_and_write(net_params, policy_config: PolicyConfig, env_params: env.EnvParams,
-                       seeds, out_dir: Path, meta: dict | None = None,
-                       deterministic: bool = True, figures: int = 3) -> dict:
-    """Run the episodes and write eval.json, the rollout files and figures into out_dir."""
+def random_rollouts(env_params: env.EnvParams, seeds,
+                    period: int = rollout.RANDOM_CBF_PERIOD):
+    """Episodes of the random-CBF baseline for the given seeds, in one compiled call.
+
+    Episode keys :func:`jcbf.rollout.episode_keys`, policy keys
+    :func:`jcbf.rollout.random_policy_keys` (the same episodes as
+    :func:`jcbf.sweep.run_random_baseline`). Returns (Trajectory [S], metrics dict of [S]).
+    """
+    seeds = [int(s) for s in seeds]
+    return rollout.compiled_random_cbf_rollouts(
+        rollout.episode_keys(seeds), rollout.random_policy_keys(seeds), env_params,
+        num_steps=int(env_params.max_steps), period=period)
+
+
+def write_evaluation(trajs, per_episode, env_params: env.EnvParams, seeds, out_dir: Path,
+                     meta: dict | None = None, figures: int = 3,
+                     wall_s: float | None = None) -> dict:
+    """Write a batch of episodes (Trajectory [S], metrics dict of [S]) into out_dir.
+
+    eval.json (meta, seeds, wall_s, mean/std of every metric, per-episode metrics), one
+    rollout file per episode (``episode_SSS.npz``) and figures of the first `figures`
+    episodes (``episode_SSS.png``). Returns the eval.json content.
+    """
     seeds = [int(s) for s in seeds]
     out_dir = Path(out_dir)
-    t0 = time.perf_counter()
-    trajs, per_episode = jax.block_until_ready(
-        policy_rollouts(net_params, policy_config, env_params, seeds, deterministic))
-    seconds = time.perf_counter() - t0
     per_episode = jax.device_get(per_episode)
     for e, seed in enumerate(seeds):
         traj = jax.tree.map(lambda x, e=e: x[e], trajs)
@@ -81,7 +104,7 @@ def evaluate_and_write(net_params, policy_config: PolicyConfig, env_params: env.
                                     f"SPL {per_episode['spl'][e]:.2f}")
     result = dict(meta or {})
     result.update(
-        seeds=seeds, deterministic=deterministic, wall_s=round(seconds, 3),
+        seeds=seeds, wall_s=None if wall_s is None else round(wall_s, 3),
         metrics=metrics.summarize(per_episode),
         per_episode=[{k: float(v[e]) for k, v in per_episode.items()}
                      for e in range(len(seeds))],
@@ -89,6 +112,36 @@ def evaluate_and_write(net_params, policy_config: PolicyConfig, env_params: env.
     text = json.dumps(result, indent=2, sort_keys=True)
     atomic_write(out_dir / "eval.json", lambda fh: fh.write(text.encode()), "eval.json")
     return result
+
+
+def evaluate_and_write(net_params, policy_config: PolicyConfig, env_params: env.EnvParams,
+                       seeds, out_dir: Path, meta: dict | None = None,
+                       deterministic: bool = True, figures: int = 3) -> dict:
+    """Run the trained policy's episodes and write eval.json (policy "online"), the
+    rollout files and figures into out_dir (:func:`write_evaluation`)."""
+    seeds = [int(s) for s in seeds]
+    t0 = time.perf_counter()
+    trajs, per_episode = jax.block_until_ready(
+        policy_rollouts(net_params, policy_config, env_params, seeds, deterministic))
+    seconds = time.perf_counter() - t0
+    meta = {**(meta or {}), "policy": "online", "deterministic": deterministic}
+    return write_evaluation(trajs, per_episode, env_params, seeds, out_dir, meta, figures,
+                            seconds)
+
+
+def evaluate_random_and_write(env_params: env.EnvParams, seeds, out_dir: Path,
+                              meta: dict | None = None, figures: int = 3,
+                              period: int = rollout.RANDOM_CBF_PERIOD) -> dict:
+    """The random-CBF baseline's episodes (:func:`random_rollouts`), written like
+    :func:`evaluate_and_write`; eval.json records policy "random", period and policy_key."""
+    seeds = [int(s) for s in seeds]
+    t0 = time.perf_counter()
+    trajs, per_episode = jax.block_until_ready(random_rollouts(env_params, seeds, period))
+    seconds = time.perf_counter() - t0
+    meta = {**(meta or {}), "policy": "random", "period": period,
+            "policy_key": "jax.random.fold_in(jax.random.PRNGKey(seed), 1)"}
+    return write_evaluation(trajs, per_episode, env_params, seeds, out_dir, meta, figures,
+                            seconds)
 
 
 def load_policy(run_dir: Path, step: int | None = None):
@@ -119,9 +172,16 @@ def load_policy(run_dir: Path, step: int | None = None):
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m jcbf.evaluate",
-        description="Evaluate a trained policy: rollout files, eval.json and figures.")
-    parser.add_argument("--checkpoint", required=True, metavar="RUN_DIR",
-                        help="run folder written by jcbf.train")
+        description="Evaluate a trained policy (or the random-CBF baseline): rollout files, "
+                    "eval.json and figures.")
+    parser.add_argument("--policy", choices=POLICIES, default="online",
+                        help="online (default): the trained policy of --checkpoint; random: "
+                             "the random-CBF baseline (parameters redrawn every "
+                             f"{rollout.RANDOM_CBF_PERIOD} steps, no checkpoint needed)")
+    parser.add_argument("--checkpoint", metavar="RUN_DIR", default=None,
+                        help="run folder written by jcbf.train (required with --policy "
+                             "online; with --policy random only its controller settings "
+                             "are used)")
     add_scenario_arguments(parser)
     parser.add_argument("--episodes", type=int, default=20, help="episodes (>= 1)")
     parser.add_argument("--first-seed", type=int, default=0, help="seed of the first episode")
@@ -135,6 +195,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _controller(run_dir: Path | None, solver: str | None):
+    """The run's controller config (or the default one), with --solver applied."""
+    from jcbf import train
+
+    config = ControllerConfig() if run_dir is None else train.read_run_config(run_dir).controller
+    if solver is not None:
+        config = dataclasses.replace(config, solver=SolverConfig(name=solver))
+    return config
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
@@ -144,28 +214,39 @@ def main(argv: list[str] | None = None) -> int:
         raise InputError(f"--first-seed must be in [0, 2**32 - episodes), got {args.first_seed}")
     if args.figures < 0:
         raise InputError(f"--figures must be >= 0, got {args.figures}")
-    run_dir = Path(args.checkpoint)
+    if args.policy == "online" and args.checkpoint is None:
+        raise InputError("--checkpoint RUN_DIR is required with --policy online")
+    if args.policy == "random":
+        given = [flag for flag, value in (("--step", args.step is not None),
+                                          ("--stochastic", args.stochastic)) if value]
+        if given:
+            raise InputError(f"{', '.join(given)} cannot be used with --policy random "
+                             "(it draws its own parameters)")
+    run_dir = None if args.checkpoint is None else Path(args.checkpoint)
     scenario = scenario_from_args(args)
     out_dir = Path(args.out)
     check_writable(out_dir / "eval.json", "output folder")
-    net_params, policy_config, step = load_policy(run_dir, args.step)
-
-    from jcbf import train
-
-    config = train.read_run_config(run_dir).controller
-    if args.solver is not None:
-        config = dataclasses.replace(config, solver=SolverConfig(name=args.solver))
-    env_params = env.make_env_params(scenario, config)
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    result = evaluate_and_write(
-        net_params, policy_config, env_params, seeds, out_dir,
-        meta={"checkpoint": str(run_dir), "step": step, "scenario": scenario.name,
-              "controller": to_jsonable(config)},
-        deterministic=not args.stochastic, figures=args.figures)
+    meta = {"checkpoint": None if run_dir is None else str(run_dir), "scenario": scenario.name}
+    if args.policy == "online":
+        net_params, policy_config, step = load_policy(run_dir, args.step)
+        config = _controller(run_dir, args.solver)
+        env_params = env.make_env_params(scenario, config)
+        result = evaluate_and_write(
+            net_params, policy_config, env_params, seeds, out_dir,
+            meta={**meta, "step": step, "controller": to_jsonable(config)},
+            deterministic=not args.stochastic, figures=args.figures)
+    else:
+        step = None
+        config = _controller(run_dir, args.solver)
+        env_params = env.make_env_params(scenario, config)
+        result = evaluate_random_and_write(
+            env_params, seeds, out_dir, meta={**meta, "controller": to_jsonable(config)},
+            figures=args.figures)
     summary = {k: result["metrics"][k]["mean"] for k in
                ("episode_success", "success", "spl", "pct_speed", "infeasible_rate",
                 "collisions") if k in result["metrics"]}
-    summary.update(out=str(out_dir), step=step, episodes=args.episodes,
+    summary.update(out=str(out_dir), step=step, episodes=args.episodes, policy=args.policy,
                    wall_s=result["wall_s"])
     print(json.dumps(summary, sort_keys=True))
     return 0

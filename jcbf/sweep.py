@@ -74,6 +74,7 @@ OUTPUT_FILES = {
 }
 RANDOM_FILE = "random.json"
 
+GRID_ORDER = "zeta-major: row iz * num_eta + ie"
 BEST_CRITERION = ("highest mean episode_success, then highest mean spl, then lowest index")
 
 Log = Callable[[str], None]
@@ -346,6 +347,62 @@ def sweep_entries(grid: np.ndarray, summary: Mapping[str, Mapping[str, np.ndarra
     return entries
 
 
+def write_sweep(result: SweepResult, out: str | Path, *, scenario_name: str, zetas, etas,
+                zeta_range: Sequence[float] = ZETA_RANGE, eta_range: Sequence[float] = ETA_RANGE,
+                solver: str = "exact") -> tuple[list[dict[str, Any]], int]:
+    """Write a grid sweep's outputs into `out`: sweep.json, best.json, best_rollout.npz (the
+    best combination's first-seed episode) and heatmap.png.
+
+    `result` must come from :func:`run_sweep` on ``parameter_grid(zeta_range, eta_range,
+    len(zetas), len(etas))`` (zetas, etas from :func:`grid_axes`). Returns (the entries of
+    :func:`sweep_entries`, the best index of :func:`best_index`).
+    """
+    from jcbf.plot_sweep import plot_sweep_heatmap
+
+    out = Path(out)
+    zetas, etas = np.asarray(zetas, np.float64), np.asarray(etas, np.float64)
+    num_zeta, num_eta = zetas.size, etas.size
+    if result.grid.shape[0] != num_zeta * num_eta:
+        raise ValueError(f"the sweep has {result.grid.shape[0]} combinations, the axes "
+                         f"{num_zeta} x {num_eta}")
+    seeds = list(result.seeds)
+    summary = result.summary
+    entries = sweep_entries(result.grid, summary)
+    best = best_index(summary)
+    sweep = {
+        "scenario": scenario_name,
+        "seeds": seeds,
+        "grid": [num_zeta, num_eta],
+        "grid_order": GRID_ORDER,
+        "zeta_range": [float(v) for v in zeta_range],
+        "eta_range": [float(v) for v in eta_range],
+        "zetas": zetas.tolist(),
+        "etas": etas.tolist(),
+        "solver": solver,
+        "max_steps": result.num_steps,
+        "compile_s": result.compile_s,
+        "run_s": result.run_s,
+        "episodes": result.grid.shape[0] * len(seeds),
+        "memory_bytes": result.memory_bytes,
+        "metrics": sorted(summary),
+        "best_index": best,
+        "results": entries,
+    }
+    _write_json(out / OUTPUT_FILES["sweep"], sweep, "sweep file")
+    best_entry = {**entries[best], "criterion": BEST_CRITERION, "scenario": scenario_name,
+                  "seeds": seeds, "rollout_seed": seeds[0]}
+    _write_json(out / OUTPUT_FILES["best"], best_entry, "best file")
+    records.save_rollout(out / OUTPUT_FILES["best_rollout"],
+                         rollout.to_record(result.trajectory(best, 0), result.params))
+    iz, ie = divmod(best, num_eta)
+    plot_sweep_heatmap(
+        zetas, etas, summary["episode_success"]["mean"].reshape(num_zeta, num_eta),
+        summary["spl"]["mean"].reshape(num_zeta, num_eta), out / OUTPUT_FILES["heatmap"],
+        best=(iz, ie),
+        title=f"{scenario_name}: fixed CBF grid search, {len(seeds)} seeds ({solver})")
+    return entries, best
+
+
 # ---------------------------------------------------------------------------------------
 # CLI
 # ---------------------------------------------------------------------------------------
@@ -408,8 +465,6 @@ def _summary_json(metrics: Mapping[str, np.ndarray]) -> dict[str, dict[str, floa
 
 @cli_main
 def main(argv: list[str] | None = None) -> int:
-    from jcbf.plot_sweep import plot_sweep_heatmap
-
     args = build_parser().parse_args(argv)
     num_zeta, num_eta = args.grid
     zetas, etas = grid_axes(args.zeta_range, args.eta_range, num_zeta, num_eta)
@@ -434,48 +489,18 @@ def main(argv: list[str] | None = None) -> int:
         "seeds": seeds,
         "zetas": zetas.tolist(),
         "etas": etas.tolist(),
-        "grid_order": "zeta-major: row iz * num_eta + ie",
+        "grid_order": GRID_ORDER,
         "best_criterion": BEST_CRITERION,
     }
     _write_json(paths["config"], resolved, "config file")
 
     result = run_sweep(scenario, grid, seeds, config, args.max_steps, log=_log)
-    summary = result.summary
-    entries = sweep_entries(result.grid, summary)
-    best = best_index(summary)
     episodes = len(grid) * len(seeds)
     _log(f"done: {episodes} episodes, compile {result.compile_s:.1f} s, "
          f"run {result.run_s:.1f} s")
-    sweep = {
-        "scenario": scenario.name,
-        "seeds": seeds,
-        "grid": [num_zeta, num_eta],
-        "grid_order": resolved["grid_order"],
-        "zeta_range": list(args.zeta_range),
-        "eta_range": list(args.eta_range),
-        "zetas": zetas.tolist(),
-        "etas": etas.tolist(),
-        "solver": args.solver,
-        "max_steps": result.num_steps,
-        "compile_s": result.compile_s,
-        "run_s": result.run_s,
-        "episodes": episodes,
-        "memory_bytes": result.memory_bytes,
-        "metrics": sorted(summary),
-        "best_index": best,
-        "results": entries,
-    }
-    _write_json(paths["sweep"], sweep, "sweep file")
-    best_entry = {**entries[best], "criterion": BEST_CRITERION, "scenario": scenario.name,
-                  "seeds": seeds, "rollout_seed": seeds[0]}
-    _write_json(paths["best"], best_entry, "best file")
-    records.save_rollout(paths["best_rollout"],
-                         rollout.to_record(result.trajectory(best, 0), result.params))
-    iz, ie = divmod(best, num_eta)
-    plot_sweep_heatmap(
-        zetas, etas, summary["episode_success"]["mean"].reshape(num_zeta, num_eta),
-        summary["spl"]["mean"].reshape(num_zeta, num_eta), paths["heatmap"], best=(iz, ie),
-        title=f"{scenario.name}: fixed CBF grid search, {len(seeds)} seeds ({args.solver})")
+    entries, best = write_sweep(result, out, scenario_name=scenario.name, zetas=zetas,
+                                etas=etas, zeta_range=args.zeta_range,
+                                eta_range=args.eta_range, solver=args.solver)
 
     printed = {
         "best": {k: entries[best][k] for k in ("index", "zeta", "eta", "cbf_params")},

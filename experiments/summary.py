@@ -1,0 +1,31 @@
+"""results/summary.md: the summaries of the paper's experiments, in one file.
+
+    python experiments/summary.py [--results results]
+
+Concatenates RESULTS/poc/summary.md, RESULTS/feasibility/summary.md and
+RESULTS/generalization/summary.md (written by experiments/poc.py, feasibility.py and
+generalization.py) under one title into RESULTS/summary.md; an experiment without a
+summary is listed as not run. The last step of `make experiments`.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from jcbf import experiments as ex
+from jcbf.errors import cli_main
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    parser = ex.ExperimentParser(prog="python experiments/summary.py",
+                                 description=__doc__.split("\n\n")[0])
+    parser.add_argument("--results", default="results",
+                        help="folder holding the experiments' folders (default results)")
+    args = parser.parse_args(argv)
+    print(ex.write_overall_summary(args.results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
