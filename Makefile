@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-slow lint bench train figures clean
+.PHONY: install test test-slow lint bench perf-baseline train figures clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,10 +26,14 @@ test-slow: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check jcbf tests experiments
 
-## Side-by-side benchmarks on this machine.
+## Side-by-side benchmarks on this machine: reference loop, train, env, qp (all in one process).
 bench: $(STAMP)
 	mkdir -p results/bench
-	$(PY) -m jcbf.bench qp --json results/bench/qp.json
+	$(PY) -m jcbf.bench all --json results/bench/bench.json
+
+## Rewrite tests/data/perf_baseline.json (the CI speed gates) when a change is intended.
+perf-baseline: $(STAMP)
+	$(PY) -m jcbf.bench gates --update-baseline
 
 ## PPO training on poc with the default config (run folder runs/poc; add --resume by hand
 ## to continue it). RUN_DIR and TRAIN_FLAGS override, e.g. TRAIN_FLAGS="--updates 300".
@@ -42,6 +46,16 @@ train: $(STAMP)
 figures: $(STAMP)
 	$(PY) experiments/fixed_cbf.py --seeds 5 --solver exact --docs docs
 	$(PY) experiments/fixed_cbf.py --seeds 5 --solver osqp --out results/fixed_cbf_osqp
+
+## The paper's experiments (Figs. 2, 4, 5) at the scripts' CPU-friendly defaults, into
+## results/<experiment>/, then results/summary.md. Trained runs are kept in
+## results/<experiment>/.../run and reused by the next `make experiments`.
+## Paper scale and smoke tests: see `python experiments/poc.py --help`.
+experiments: $(STAMP)
+	$(PY) experiments/poc.py --out results/poc
+	$(PY) experiments/feasibility.py --out results/feasibility
+	$(PY) experiments/generalization.py --out results/generalization
+	$(PY) experiments/summary.py --results results
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis

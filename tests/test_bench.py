@@ -1,0 +1,97 @@
+"""The benchmark CLI (python -m jcbf.bench env|train|reference|all): the reference loop
+computes env.step's controls, the ratios and the table, and (slow) a --quick run of all."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from jcbf import bench, reference, scenarios
+
+
+def test_reference_loop_computes_env_step_controls():
+    """The NumPy/Clarabel loop and env.step (exact solver) play the same poc episode to
+    the same controls, so dividing their speeds compares equal work."""
+    r = bench.bench_reference(scenarios.poc(), num_steps=20, repeats=1)
+    assert r["max_abs_du_vs_env_step"] <= 1e-4
+    assert r["max_abs_du_vs_env_step_open_loop"] <= 1e-4
+    assert r["solved_status_agrees"]
+    assert r["agent_steps_per_call"] == 20 * 4
+    assert r["agent_steps_per_s"] > 0 and r["jax_same_episode"]["agent_steps_per_s"] > 0
+
+
+def test_reference_qp_rows():
+    """Rows follow DESIGN 1: CLF, the neighbour agents' and obstacles' CBF rows, the box."""
+    positions = np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 0.0]])  # agent 2 is out of range
+    velocities = np.array([[0.0, 0.0], [0.1, 0.2], [0.0, 0.0]])
+    goals = np.array([[0.0, 2.0], [0.0, 0.0], [0.0, 0.0]])
+    q, a, b = reference.agent_qp_matrices(
+        0, positions, velocities, goals, np.full(3, 0.15), np.array([[0.0, 1.0]]),
+        np.array([0.5]), (2.0, 3.0, 1.0, 2.0), sigma=2.0, eps=1.0, u_max=0.5, xi=10.0)
+    np.testing.assert_allclose(q, [2.0, 2.0, 20.0])
+    np.testing.assert_allclose(a[0], [0.0, -4.0, -1.0])
+    assert b[0] == pytest.approx(-4.0)
+    np.testing.assert_allclose(a[1], [2.0, 0.0, 0.0])  # -2 (p_0 - p_1)
+    assert b[1] == pytest.approx(-2.0 * (-1.0 * 0.1) + 2.0 * (1.0 - 0.3**2))
+    np.testing.assert_allclose(a[2], [0.0, 2.0, 0.0])  # obstacle at (0, 1)
+    assert b[2] == pytest.approx(3.0 * (1.0 - 0.65**2) ** 2)
+    assert a.shape == (3 + 4, 3) and np.all(b[3:] == 0.5)
+
+
+def _row(kind, solver, envs, rate):
+    return {"kind": kind, "solver": solver, "envs": envs, "agents": 4,
+            "agent_steps_per_s": rate}
+
+
+def test_ratios():
+    ref = {"agent_steps_per_s": 1_000.0, "jax_same_episode_vs_reference": 50.0}
+    env_report = {"rows": [_row("fixed_cbf", "exact", 1, 1e5), _row("fixed_cbf", "osqp", 1, 1e3),
+                           _row("policy", "exact", 1, 5e4), _row("policy", "exact", 64, 2e6)],
+                  "exact_vs_osqp_agent_steps": {"1": 100.0}}
+    train = {"rows": [{"num_envs": 64, "agent_steps_per_s": 3e5},
+                      {"num_envs": 256, "agent_steps_per_s": 4e5}]}
+    qp_report = {"ratios": {"exact_vs_osqp": {"1": 40.0, "4096": 8000.0}}}
+    r = bench._ratios(ref, env_report, train, qp_report)
+    assert r["rollout_vs_reference"]["value"] == 2000.0 and r["rollout_vs_reference"]["envs"] == 64
+    assert r["train_vs_reference"]["value"] == 400.0
+    assert r["train_vs_reference"]["default_config_value"] == 300.0
+    assert r["exact_vs_osqp"] == {"value": 8000.0, "batch": 4096, "source": "qp bench (QPs/s)"}
+    # Without the qp bench: the env bench's largest common batch (E x agents QPs per step).
+    r = bench._ratios(ref, env_report, None, None)
+    assert r["exact_vs_osqp"]["batch"] == 4 and r["exact_vs_osqp"]["source"].startswith("env")
+    assert "train_vs_reference" not in r
+
+
+def test_cli_input_errors():
+    assert bench.main(["env", "--envs", "0"]) == 2
+    assert bench.main(["train", "--train-envs", "x"]) == 2
+    assert bench.main(["all", "--scenario", "nope"]) == 2
+    assert bench.main(["gates", "--baseline", "/nonexistent/perf.json"]) == 2
+
+
+@pytest.mark.slow
+def test_bench_all_quick(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert bench.main(["all", "--quick", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    for key in ("rollout_vs_reference", "train_vs_reference", "exact_vs_osqp"):
+        assert report["ratios"][key]["value"] > 0, key
+    assert report["reference"]["max_abs_du_vs_env_step"] <= 1e-4
+    kinds = {(r["kind"], r["solver"]) for r in report["env"]["rows"]}
+    assert kinds == {("fixed_cbf", "exact"), ("fixed_cbf", "osqp"), ("policy", "exact")}
+    prof = report["train"]["profile"]
+    assert set(prof["percent_of_update"]) == {"qp", "gnn", "env", "rollout_other", "ppo"}
+    assert report["train"]["memory"]["xla_total_bytes"] > 0
+    assert report["machine"]["cpu_count"] >= 1
+    assert "ratios" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_gates_cli_writes_a_baseline(tmp_path):
+    path = tmp_path / "perf.json"
+    assert bench.main(["gates", "--update-baseline", "--baseline", str(path)]) == 0
+    assert bench.main(["gates", "--baseline", str(path)]) == 0
+    data = json.loads(path.read_text())
+    assert set(data["figures"]) == set(bench.GATE_SHAPES)
