@@ -432,11 +432,17 @@ def _episode_keys(seed: int, num_envs: int) -> jax.Array:
 
 # --- reference: the plain NumPy/Python loop ------------------------------------------
 
+# The reference loop's QP packages; the first is the reference of the ratios (the way
+# research code usually solves them: a cvxpy problem per agent per step), the others are
+# reported beside it (Clarabel called directly, without a modelling layer, is ~25x faster).
+REFERENCE_BACKENDS = ("cvxpy", "clarabel")
+
 def bench_reference(scenario: Scenario, num_steps: int, repeats: int, seed: int = 0
                     ) -> dict[str, Any]:
-    """The research-code loop (:mod:`jcbf.reference`: NumPy + one Clarabel solve per agent
-    per step) on environment 0 of the env bench's episodes, timed in this process, and its
-    controls checked against the JAX environment's (exact solver) on the same steps.
+    """The research-code loop (:mod:`jcbf.reference`: NumPy + one QP solve per agent per
+    step, with each of REFERENCE_BACKENDS) on environment 0 of the env bench's episodes,
+    timed in this process, and its controls checked against the JAX environment's (exact
+    solver) on the same steps.
 
     Also times the jitted JAX rollout of the same single episode (E = 1), so the ratio at
     equal work is in the report next to the ratios at the best batch.
@@ -463,38 +469,45 @@ def bench_reference(scenario: Scenario, num_steps: int, repeats: int, seed: int 
         dt=c.dt, u_max=c.u_max, sigma=c.sigma, xi=c.xi, eps=c.eps, goal_tol=c.goal_tol,
         max_steps=scenario.max_steps,
     )
-    reference.run_episode(**{**episode, "num_steps": 1})  # warm-up: imports, first solve
-    best = math.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        controls, solved, _ = reference.run_episode(**episode)
-        best = min(best, time.perf_counter() - start)
     jax_controls = np.asarray(traj.controls[:, :n], np.float64)
     jax_solved = np.asarray(traj.status[:, :n]) == qp.SOLVED
-    # The same QPs at env.step's own states (open loop): the closed-loop figure above also
-    # holds the float32-vs-float64 drift of the two episodes.
-    open_loop = 0.0
-    for t in range(num_steps):
-        velocities = jax_controls[t - 1] if t else np.zeros((n, 2))
-        u, _ = reference.controls(
-            np.asarray(traj.positions[t, :n], np.float64), velocities, episode["goals"],
-            np.asarray(traj.reached[t, :n]), episode["agent_radii"], episode["obstacles"],
-            episode["obstacle_radii"], episode["cbf_params"], sigma=c.sigma, eps=c.eps,
-            u_max=c.u_max, xi=c.xi)
-        open_loop = max(open_loop, float(np.max(np.abs(u - jax_controls[t]))))
     agent_steps = num_steps * n
-    ref_rate = agent_steps / best
     jax_rate = agent_steps / jax_timing["seconds_per_call"]
+    backends = {}
+    for backend in REFERENCE_BACKENDS:
+        run = dict(episode, backend=backend)
+        reference.run_episode(**{**run, "num_steps": 1})  # warm-up: imports, first solve
+        best = math.inf
+        for _ in range(repeats):
+            start = time.perf_counter()
+            controls, solved, _ = reference.run_episode(**run)
+            best = min(best, time.perf_counter() - start)
+        # The same QPs at env.step's own states (open loop): the closed-loop figure also
+        # holds the float32-vs-float64 drift of the two episodes.
+        open_loop = 0.0
+        for t in range(num_steps):
+            velocities = jax_controls[t - 1] if t else np.zeros((n, 2))
+            u, _ = reference.controls(
+                np.asarray(traj.positions[t, :n], np.float64), velocities, episode["goals"],
+                np.asarray(traj.reached[t, :n]), episode["agent_radii"], episode["obstacles"],
+                episode["obstacle_radii"], episode["cbf_params"], sigma=c.sigma, eps=c.eps,
+                u_max=c.u_max, xi=c.xi, backend=backend)
+            open_loop = max(open_loop, float(np.max(np.abs(u - jax_controls[t]))))
+        backends[backend] = {
+            "seconds_per_call": best, "agent_steps_per_s": agent_steps / best,
+            "max_abs_du_vs_env_step": float(np.max(np.abs(controls - jax_controls))),
+            "max_abs_du_vs_env_step_open_loop": open_loop,
+            "solved_status_agrees": bool(np.array_equal(solved, jax_solved)),
+            "jax_same_episode_vs_reference": jax_rate * best / agent_steps,
+        }
+    primary = backends[REFERENCE_BACKENDS[0]]
     return {
-        "solver": "clarabel (one QP per agent per step, NumPy/Python loop)",
+        "solver": f"{REFERENCE_BACKENDS[0]} (one QP per agent per step, NumPy/Python loop); "
+                  f"also {', '.join(REFERENCE_BACKENDS[1:])} called directly",
         "envs": 1, "steps": num_steps, "agents": n, "agent_steps_per_call": agent_steps,
-        "seconds_per_call": best, "agent_steps_per_s": ref_rate,
-        "max_abs_du_vs_env_step": float(np.max(np.abs(controls - jax_controls))),
-        "max_abs_du_vs_env_step_open_loop": open_loop,
-        "solved_status_agrees": bool(np.array_equal(solved, jax_solved)),
+        **primary, "backends": backends,
         "jax_same_episode": {"agent_steps_per_s": jax_rate, "compile_s": compile_s,
                              **jax_timing},
-        "jax_same_episode_vs_reference": jax_rate / ref_rate,
     }
 
 
@@ -759,6 +772,14 @@ def _ratios(reference: dict | None, env_report: dict | None, train_report: dict 
                           "at the best measured num_envs / the reference loop's"}
     if reference is not None:
         ratios["same_episode_vs_reference"] = reference["jax_same_episode_vs_reference"]
+        # The same ratios against each other reference backend (Clarabel without cvxpy).
+        for backend, row in reference.get("backends", {}).items():
+            if backend == REFERENCE_BACKENDS[0]:
+                continue
+            scale = ref / row["agent_steps_per_s"]
+            for name in ("rollout_vs_reference", "train_vs_reference"):
+                if name in ratios:
+                    ratios[f"{name}_{backend}"] = ratios[name]["value"] * scale
     # exact vs osqp: the qp bench at batch 4096 if it ran there, else the largest batch
     # where both ran (qp bench first, then the env bench's rollouts).
     candidates = []
@@ -1171,7 +1192,8 @@ def _resolve(args: argparse.Namespace) -> argparse.Namespace:
 
 
 def _run_reference(args):
-    _progress(f"reference: NumPy + Clarabel loop, {args.reference_steps} steps x 1 env ...")
+    _progress(f"reference: NumPy loop with {', '.join(REFERENCE_BACKENDS)}, "
+              f"{args.reference_steps} steps x 1 env ...")
     return bench_reference(args.scenario_obj, args.reference_steps, args.repeats, args.seed)
 
 
@@ -1260,15 +1282,18 @@ def bench_table(report: dict[str, Any]) -> str:
     lines: list[str] = []
     ref = report.get("reference")
     if ref is not None:
-        lines += ["== reference: NumPy/Python loop, one Clarabel QP per agent per step ==",
-                  f"{ref['envs']} env x {ref['steps']} steps x {ref['agents']} agents: "
-                  f"{_si(ref['agent_steps_per_s'])} agent-steps/s; max |u - u_env.step| = "
-                  f"{ref['max_abs_du_vs_env_step']:.1e} m/s (at env.step's states "
-                  f"{ref['max_abs_du_vs_env_step_open_loop']:.1e}), statuses agree: "
-                  f"{ref['solved_status_agrees']}",
-                  f"jcbf on the same episode (E = 1, jitted): "
-                  f"{_si(ref['jax_same_episode']['agent_steps_per_s'])} agent-steps/s "
-                  f"({_times(ref['jax_same_episode_vs_reference'])})", ""]
+        lines.append("== reference: NumPy/Python loop, one QP per agent per step ==")
+        for backend, row in ref.get("backends", {REFERENCE_BACKENDS[0]: ref}).items():
+            lines.append(
+                f"{backend:<9} {ref['envs']} env x {ref['steps']} steps x {ref['agents']} "
+                f"agents: {_si(row['agent_steps_per_s'])} agent-steps/s; max |u - "
+                f"u_env.step| = {row['max_abs_du_vs_env_step']:.1e} m/s (at env.step's "
+                f"states {row['max_abs_du_vs_env_step_open_loop']:.1e}), statuses agree: "
+                f"{row['solved_status_agrees']}; jcbf on the same episode (E = 1): "
+                f"{_times(row['jax_same_episode_vs_reference'])}")
+        lines += [f"jcbf on the same episode (E = 1, jitted): "
+                  f"{_si(ref['jax_same_episode']['agent_steps_per_s'])} agent-steps/s; "
+                  f"'vs ref' below is against {REFERENCE_BACKENDS[0]}", ""]
     env_report = report.get("env")
     if env_report is not None:
         lines.append("== env: rollouts on " + env_report["scenario"]
@@ -1328,6 +1353,12 @@ def bench_table(report: dict[str, Any]) -> str:
             lines.append(f"PPO training vs reference: {_times(r['value'])} at num_envs = "
                          f"{r['num_envs']} (default config "
                          f"{_times(r['default_config_value'])}; target >= {r['target']:,}x)")
+        for backend in REFERENCE_BACKENDS[1:]:
+            for name, label in (("rollout_vs_reference", "policy rollouts"),
+                                ("train_vs_reference", "PPO training")):
+                value = ratios.get(f"{name}_{backend}")
+                if value is not None:
+                    lines.append(f"{label} vs the {backend} reference: {_times(value)}")
         r = ratios.get("exact_vs_osqp")
         if r:
             lines.append(f"exact vs osqp: {_times(r['value'])} at batch {r['batch']} "

@@ -2,8 +2,11 @@
 
 This is how a multi-agent CLF-CBF controller is usually written in research code: step the
 episode in Python, and for every agent at every step build its CLF-CBF QP (DESIGN 1) with
-NumPy and hand it to a conventional QP package, here Clarabel (an interior-point solver,
-float64, already a dev dependency). It follows the semantics of :mod:`jcbf.graph`,
+NumPy and hand it to a conventional QP package: ``backend="cvxpy"`` builds a cvxpy
+problem per agent and step and solves it (the most common way; cvxpy picks its default QP
+solver, OSQP), ``backend="clarabel"`` calls the Clarabel interior-point solver directly
+(float64, no modelling layer: a much faster, less common loop). It follows the semantics
+of :mod:`jcbf.graph`,
 :func:`jcbf.cbf.agent_qp`, :func:`jcbf.qp.inequality_form`, :mod:`jcbf.controller` and
 :func:`jcbf.env.step` exactly, but shares no code with them, so that
 ``python -m jcbf.bench`` can check that it computes the same controls as the JAX
@@ -88,8 +91,24 @@ def solve_qp(q, a, b):
     return np.asarray(sol.x[:2]), True
 
 
+def solve_qp_cvxpy(q, a, b):
+    """The same QP as a cvxpy problem, built and solved afresh: (u [2], solved)."""
+    import cvxpy as cp
+
+    x = cp.Variable(3)
+    problem = cp.Problem(cp.Minimize(0.5 * cp.sum(cp.multiply(q, cp.square(x)))),
+                         [a @ x <= b])
+    problem.solve()
+    if problem.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return np.zeros(2), False
+    return np.asarray(x.value[:2]), True
+
+
+BACKENDS = {"cvxpy": solve_qp_cvxpy, "clarabel": solve_qp}
+
+
 def controls(positions, velocities, goals, reached, agent_radii, obstacles, obstacle_radii,
-             cbf_params, *, sigma, eps, u_max, xi):
+             cbf_params, *, sigma, eps, u_max, xi, backend="clarabel"):
     """Every agent's control at one state: (u [N, 2], solved [N] bool); u = 0 for agents
     that reached their goal (solved) or whose QP is infeasible (not solved)."""
     n = len(positions)
@@ -102,12 +121,13 @@ def controls(positions, velocities, goals, reached, agent_radii, obstacles, obst
         q, a, b = agent_qp_matrices(i, positions, velocities, goals, agent_radii, obstacles,
                                     obstacle_radii, theta[i], sigma=sigma, eps=eps,
                                     u_max=u_max, xi=xi)
-        u[i], solved[i] = solve_qp(q, a, b)
+        u[i], solved[i] = BACKENDS[backend](q, a, b)
     return u, solved
 
 
 def run_episode(positions, goals, obstacles, agent_radii, obstacle_radii, cbf_params,
-                num_steps, *, dt, u_max, sigma, xi, eps, goal_tol, max_steps=None):
+                num_steps, *, dt, u_max, sigma, xi, eps, goal_tol, max_steps=None,
+                backend="clarabel"):
     """Step one episode for `num_steps` steps (or until done) from rest at `positions`.
 
     All arrays are for the real agents/obstacles only (no padding); cbf_params [4] or
@@ -130,7 +150,7 @@ def run_episode(positions, goals, obstacles, agent_radii, obstacle_radii, cbf_pa
         if not done:
             u, solved[t] = controls(p, v, goals, reached, agent_radii, obstacles,
                                     obstacle_radii, cbf_params, sigma=sigma, eps=eps,
-                                    u_max=u_max, xi=xi)
+                                    u_max=u_max, xi=xi, backend=backend)
             p = p + dt * u
             v = u
             reached = reached | (np.linalg.norm(p - goals, axis=1) <= goal_tol)

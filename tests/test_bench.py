@@ -15,9 +15,13 @@ def test_reference_loop_computes_env_step_controls():
     """The NumPy/Clarabel loop and env.step (exact solver) play the same poc episode to
     the same controls, so dividing their speeds compares equal work."""
     r = bench.bench_reference(scenarios.poc(), num_steps=20, repeats=1)
-    assert r["max_abs_du_vs_env_step"] <= 1e-4
-    assert r["max_abs_du_vs_env_step_open_loop"] <= 1e-4
-    assert r["solved_status_agrees"]
+    assert set(r["backends"]) == set(bench.REFERENCE_BACKENDS)
+    for backend, row in r["backends"].items():
+        # cvxpy hands this QP to OSQP, whose default stopping accuracy is looser.
+        tol = 1e-3 if backend == "cvxpy" else 1e-4
+        assert row["max_abs_du_vs_env_step"] <= tol, backend
+        assert row["max_abs_du_vs_env_step_open_loop"] <= tol, backend
+        assert row["solved_status_agrees"], backend
     assert r["agent_steps_per_call"] == 20 * 4
     assert r["agent_steps_per_s"] > 0 and r["jax_same_episode"]["agent_steps_per_s"] > 0
 
