@@ -262,23 +262,27 @@ def plot_learning_curve(rows: list[Mapping[str, float]], out_path: str | os.Path
                         title: str | None = None) -> Path:
     """Training curves from metrics.csv rows (dicts with env_steps and metric columns).
 
-    Top: mean team return of the episodes finished in each update; bottom: episode
-    success rate, SPL and infeasible rate. Updates in which no episode finished are gaps.
+    Top: the mean length (steps) of the episodes that ended in each update; middle: their
+    team return (shaping included); bottom: episode success, SPL, and the infeasible and
+    collision rates of the agent-steps. Updates in which no episode ended are gaps.
     """
     column = lambda key: np.array([float(r.get(key, "nan")) for r in rows], dtype=float)
     steps = column("env_steps")
-    fig = _new_figure((7.0, 5.5))
-    top, bottom = fig.subplots(2, 1, sharex=True)
-    top.plot(steps, column("episode_return"), color="C0")
-    top.set_ylabel("episode team return")
-    top.grid(alpha=0.3)
+    fig = _new_figure((7.0, 7.0))
+    length_ax, return_ax, rates_ax = fig.subplots(3, 1, sharex=True)
+    length_ax.plot(steps, column("episode_length"), color="C4")
+    length_ax.set_ylabel("episode length (steps)")
+    return_ax.plot(steps, column("episode_return"), color="C0")
+    return_ax.set_ylabel("episode team return")
     for key, label, color in (("episode_success", "episode success", "C2"),
-                              ("spl", "SPL", "C1"), ("infeasible_rate", "infeasible rate", "C3")):
-        bottom.plot(steps, column(key), label=label, color=color)
-    bottom.set_ylim(-0.02, 1.02)
-    bottom.set_xlabel("environment steps")
-    bottom.legend(loc="lower right", fontsize=8)
-    bottom.grid(alpha=0.3)
+                              ("spl", "SPL", "C1"), ("infeasible_rate", "infeasible rate", "C3"),
+                              ("collision_rate", "collision rate", "C7")):
+        rates_ax.plot(steps, column(key), label=label, color=color)
+    rates_ax.set_ylim(-0.02, 1.02)
+    rates_ax.set_xlabel("environment steps")
+    rates_ax.legend(loc="center right", fontsize=8)
+    for ax in (length_ax, return_ax, rates_ax):
+        ax.grid(alpha=0.3)
     if title:
         fig.suptitle(title)
     return _save_png(fig, out_path)
