@@ -1097,7 +1097,7 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="poc",
                         help="named scenario (default: poc, 4 agents and 4 obstacles)")
     parser.add_argument("--reference-steps", type=int, default=None,
-                        help="steps of the NumPy/Clarabel reference episode (default: 20; "
+                        help="steps of the NumPy + cvxpy/Clarabel reference episode (default: 20; "
                              "quick 3)")
 
 
@@ -1375,10 +1375,10 @@ SUBCOMMANDS: dict[str, tuple[str, Callable, Callable]] = {
     "qp": ("QP solvers side by side: QPs/s, compile time, flops per QP",
            add_qp_arguments, run_qp),
     "env": ("fixed-CBF (exact, osqp) and policy-driven rollouts: agent-steps/s vs E, and "
-            "the ratio to the NumPy/Clarabel reference", add_env_arguments, run_env),
+            "the ratio to the NumPy + cvxpy/Clarabel reference", add_env_arguments, run_env),
     "train": ("full PPO updates: agent-steps/s, compile time, profile (QP/GNN/env/PPO), "
               "memory, ratio to the reference", add_train_arguments, run_train),
-    "reference": ("the NumPy/Clarabel reference loop alone, checked against env.step",
+    "reference": ("the NumPy + cvxpy/Clarabel reference loop alone, checked against env.step",
                   add_reference_arguments, run_reference),
     "all": ("reference, train, env and qp in one process, with the ratios (make bench)",
             add_all_arguments, run_all),
