@@ -269,20 +269,8 @@ def load_run(run_dir: str | Path, flag: str = "--run") -> TrainedPolicy:
                          policy=policy_config, step=int(step), source="loaded")
 
 
-def _flatten(tree: Mapping, prefix: str = "") -> dict[str, Any]:
-    out = {}
-    for key, value in tree.items():
-        if isinstance(value, Mapping):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
-
-
-def config_differences(a: train.TrainConfig, b: train.TrainConfig) -> list[str]:
-    """Dotted names of the fields in which two TrainConfigs differ (e.g. 'ppo.num_envs')."""
-    fa, fb = _flatten(to_jsonable(a)), _flatten(to_jsonable(b))
-    return sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
+# One definition, shared with jcbf.train's resume check.
+config_differences = train.config_differences
 
 
 def write_text(path: Path, text: str, what: str) -> Path:

@@ -331,13 +331,18 @@ def _flatten(tree: dict, prefix: str = "") -> dict:
     return out
 
 
+def config_differences(a: TrainConfig, b: TrainConfig) -> list[str]:
+    """Dotted names of the fields in which two TrainConfigs differ (e.g. 'ppo.num_envs')."""
+    fa, fb = _flatten(to_jsonable(a)), _flatten(to_jsonable(b))
+    return sorted(k for k in fa.keys() | fb.keys() if fa.get(k) != fb.get(k))
+
+
 def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig) -> TrainConfig:
     """On resume only --updates may change; any other differing flag is an error."""
     wanted = config_from_args(args, saved)
     allowed = dataclasses.replace(saved, updates=wanted.updates)
     if wanted != allowed:
-        theirs, ours = _flatten(to_jsonable(wanted)), _flatten(to_jsonable(saved))
-        diff = [k for k in ours if ours[k] != theirs[k] and k != "updates"]
+        diff = [k for k in config_differences(saved, wanted) if k != "updates"]
         raise InputError(f"--resume uses the run's saved config; these flags differ from it: "
                          f"{', '.join(diff)} (start a new --out to change them)")
     return wanted
