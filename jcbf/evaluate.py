@@ -32,7 +32,6 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from jcbf import checkpoint, env, metrics, plot, policy, records, rollout
 from jcbf.config import SOLVERS, ControllerConfig, SolverConfig, to_jsonable
@@ -253,5 +252,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    np.set_printoptions(precision=4)
     sys.exit(main())

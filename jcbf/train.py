@@ -38,7 +38,6 @@ import time
 from pathlib import Path
 
 import jax
-import numpy as np
 from tqdm import tqdm
 
 from jcbf import checkpoint, env, ppo
@@ -382,8 +381,8 @@ def main(argv: list[str] | None = None) -> int:
     _write_json(run_dir / CONFIG_FILE, dump_config(config), "run config")
 
     t0 = time.perf_counter()
-    runner, rows = train(config, scenario, run_dir, resume=args.resume,
-                         progress=not args.no_progress)
+    _, rows = train(config, scenario, run_dir, resume=args.resume,
+                    progress=not args.no_progress)
     last = rows[-1] if rows else {}
     summary = {"run": str(run_dir), "updates": config.updates,
                "wall_s": round(time.perf_counter() - t0, 1),
@@ -397,10 +396,8 @@ def main(argv: list[str] | None = None) -> int:
                            ("episode_success", "success", "spl", "pct_speed",
                             "infeasible_rate", "collisions") if k in metrics}
     print(json.dumps(summary, sort_keys=True))
-    del runner
     return 0
 
 
 if __name__ == "__main__":
-    np.set_printoptions(precision=4)
     sys.exit(main())
