@@ -154,18 +154,8 @@ def time_solver(solver: SolverConfig, problems, repeats: int) -> dict[str, Any]:
     compiled = jax.jit(_batched_solver(solver)).lower(problems).compile()
     compile_s = time.perf_counter() - start
 
-    start = time.perf_counter()
-    solution = jax.block_until_ready(compiled(problems))  # warm-up
-    first_s = time.perf_counter() - start
-    calls = max(1, math.ceil(MIN_REPEAT_S / max(first_s, 1e-9)))
-    best, best_cpu = math.inf, math.inf
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        for _ in range(calls):
-            out = compiled(problems)
-        jax.block_until_ready(out)
-        best = min(best, (time.perf_counter() - start) / calls)
-        best_cpu = min(best_cpu, (time.process_time() - start_cpu) / calls)
+    timing, solution = _time_compiled(compiled, (problems,), repeats)
+    best, best_cpu = timing["seconds_per_call"], timing["cpu_seconds_per_call"]
     status = np.asarray(solution.status)
     return {
         "qps_per_s": batch / best,

@@ -38,11 +38,14 @@ def available_steps(mngr: ocp.CheckpointManager) -> list[int]:
     return sorted(mngr.all_steps())
 
 
+def _abstract(target):
+    return jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+
+
 def restore_step(mngr: ocp.CheckpointManager, step: int, target):
     """(step, runner) of checkpoint `step`; InputError when it cannot be read."""
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
     try:
-        return step, mngr.restore(step, args=ocp.args.StandardRestore(abstract))
+        return step, mngr.restore(step, args=ocp.args.StandardRestore(_abstract(target)))
     except Exception as err:
         raise InputError(f"checkpoint {step} in '{mngr.directory}' is unreadable "
                          f"({type(err).__name__})") from None
@@ -57,7 +60,7 @@ def restore_latest(mngr: ocp.CheckpointManager, target):
     steps = available_steps(mngr)
     if not steps:
         raise InputError(f"no checkpoint to resume from in '{mngr.directory}'")
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
+    abstract = _abstract(target)
     for step in reversed(steps):
         try:
             runner = mngr.restore(step, args=ocp.args.StandardRestore(abstract))

@@ -168,6 +168,16 @@ def load_policy(run_dir: Path, step: int | None = None):
     return runner.net_params, config.policy, step
 
 
+# The metrics a CLI prints on its last line (the full set is in eval.json).
+HEADLINE_METRICS = ("episode_success", "success", "spl", "pct_speed", "infeasible_rate",
+                    "collisions")
+
+
+def headline_means(summary: dict) -> dict[str, float]:
+    """{metric: mean} of HEADLINE_METRICS from a metrics.summarize() result."""
+    return {k: summary[k]["mean"] for k in HEADLINE_METRICS if k in summary}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m jcbf.evaluate",
@@ -242,9 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         result = evaluate_random_and_write(
             env_params, seeds, out_dir, meta={**meta, "controller": to_jsonable(config)},
             figures=args.figures)
-    summary = {k: result["metrics"][k]["mean"] for k in
-               ("episode_success", "success", "spl", "pct_speed", "infeasible_rate",
-                "collisions") if k in result["metrics"]}
+    summary = headline_means(result["metrics"])
     summary.update(out=str(out_dir), step=step, episodes=args.episodes, policy=args.policy,
                    wall_s=result["wall_s"])
     print(json.dumps(summary, sort_keys=True))

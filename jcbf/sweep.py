@@ -241,6 +241,15 @@ def _env_params(scenario: Scenario, config: ControllerConfig, max_steps: int | N
     return env.make_env_params(scenario, config, max_steps=max_steps)
 
 
+def _episodes(scenario, seeds, config, max_steps):
+    """(seeds as ints, EnvParams, episode length, reset keys [S]) shared by both runners."""
+    seeds = tuple(int(s) for s in seeds)
+    if not seeds:
+        raise ValueError("seeds must not be empty")
+    params = _env_params(scenario, config, max_steps)
+    return seeds, params, int(params.max_steps), rollout.episode_keys(seeds)
+
+
 def run_sweep(scenario: Scenario, grid, seeds: Sequence[int],
               config: ControllerConfig = ControllerConfig(), max_steps: int | None = None,
               *, log: Log | None = None) -> SweepResult:
@@ -254,12 +263,7 @@ def run_sweep(scenario: Scenario, grid, seeds: Sequence[int],
     grid = np.asarray(grid, np.float64)
     if grid.ndim != 2 or grid.shape[1] != 4 or grid.shape[0] == 0:
         raise ValueError(f"grid must have shape [P, 4] with P >= 1, got {grid.shape}")
-    seeds = tuple(int(s) for s in seeds)
-    if not seeds:
-        raise ValueError("seeds must not be empty")
-    params = _env_params(scenario, config, max_steps)
-    num_steps = int(params.max_steps)
-    keys = rollout.episode_keys(seeds)
+    seeds, params, num_steps, keys = _episodes(scenario, seeds, config, max_steps)
     what = f"{grid.shape[0]} x {len(seeds)} episodes of up to {num_steps} steps"
     (traj, metrics), compile_s, run_s, memory = _timed_call(
         rollout.compiled_fixed_cbf_rollouts, (keys, params, jnp.asarray(grid, jnp.float32)),
@@ -276,12 +280,7 @@ def run_random_baseline(scenario: Scenario, seeds: Sequence[int],
                         *, log: Log | None = None) -> RandomResult:
     """The random-CBF baseline on `seeds`: the same layouts as :func:`run_sweep`, policy
     keys :func:`jcbf.rollout.random_policy_keys` (``fold_in(PRNGKey(seed), 1)``)."""
-    seeds = tuple(int(s) for s in seeds)
-    if not seeds:
-        raise ValueError("seeds must not be empty")
-    params = _env_params(scenario, config, max_steps)
-    num_steps = int(params.max_steps)
-    keys = rollout.episode_keys(seeds)
+    seeds, params, num_steps, keys = _episodes(scenario, seeds, config, max_steps)
     policy_keys = rollout.random_policy_keys(seeds)
     what = f"{len(seeds)} random-CBF episodes of up to {num_steps} steps"
     (traj, metrics), compile_s, run_s, _ = _timed_call(

@@ -391,10 +391,9 @@ def main(argv: list[str] | None = None) -> int:
                "last_episode_return": last.get("episode_return")}
     eval_path = run_dir / "eval" / "eval.json"
     if eval_path.exists():
-        metrics = json.loads(eval_path.read_text())["metrics"]
-        summary["eval"] = {k: metrics[k]["mean"] for k in
-                           ("episode_success", "success", "spl", "pct_speed",
-                            "infeasible_rate", "collisions") if k in metrics}
+        from jcbf.evaluate import headline_means
+
+        summary["eval"] = headline_means(json.loads(eval_path.read_text())["metrics"])
     print(json.dumps(summary, sort_keys=True))
     return 0
 
