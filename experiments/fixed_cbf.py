@@ -21,8 +21,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcbf import env, metrics, plot, records, rollout
+from jcbf import plot, rollout
 from jcbf.config import ControllerConfig, SolverConfig
+from jcbf.model import env
+from jcbf.rollout import metrics, records
 from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
 
 COLUMNS = ("episode_success", "success", "spl", "pct_speed", "infeasible_rate",

@@ -34,11 +34,12 @@ import json
 import sys
 from pathlib import Path
 
-from jcbf import experiments as ex
-from jcbf import plot, plot_experiments, sweep
+from jcbf import paper as ex
+from jcbf import plot, sweep
+from jcbf.common.errors import InputError, cli_main
+from jcbf.common.files import check_writable
 from jcbf.config import to_jsonable
-from jcbf.errors import InputError, cli_main
-from jcbf.files import check_writable
+from jcbf.plot import experiments as plot_experiments
 from jcbf.scenarios import get_scenario
 
 SCENARIO = "generalization"

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import reference_qp  # noqa: E402
 
 from jcbf.config import SolverConfig  # noqa: E402
-from jcbf.qp import (  # noqa: E402
+from jcbf.model.qp import (  # noqa: E402
     INFEASIBLE,
     SOLVED,
     UNCONVERGED,

@@ -19,8 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcbf import controller, env, qp, rollout
+from jcbf import rollout
 from jcbf.config import ControllerConfig, SolverConfig
+from jcbf.model import controller, env, qp
 from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
 
 

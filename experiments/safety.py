@@ -6,7 +6,7 @@
 Runs fixed-CBF episodes (zeta = 1, eta = 1 by default) on seeds 0..S-1 under both
 neighbour models -- DESIGN's ``velocity`` model (agent i predicts v_j) and the
 ``reciprocal`` half-responsibility model -- in one compiled call each, classifies every
-new overlap with jcbf.safety.collision_causes, and writes OUT/safety.json and
+new overlap with jcbf.rollout.safety.collision_causes, and writes OUT/safety.json and
 OUT/summary.md (counts and causes, and the navigation metrics each model costs).
 """
 
@@ -22,10 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcbf import env, metrics, rollout, safety
+from jcbf import rollout
+from jcbf.common.errors import InputError, cli_main
+from jcbf.common.files import atomic_write, check_writable
 from jcbf.config import NEIGHBOUR_MODELS, ControllerConfig, dump_config
-from jcbf.errors import InputError, cli_main
-from jcbf.files import atomic_write, check_writable
+from jcbf.model import env
+from jcbf.rollout import metrics, safety
 from jcbf.scenarios import get_scenario
 
 CAUSE_COLUMNS = ("new_agent_feasible", "round_off", "prediction", "discretisation",

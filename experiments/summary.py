@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import sys
 
-from jcbf import experiments as ex
-from jcbf.errors import cli_main
+from jcbf import paper as ex
+from jcbf.common.errors import cli_main
 
 
 @cli_main

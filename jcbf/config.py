@@ -4,7 +4,7 @@ Two kinds of configuration live here:
 
 * frozen dataclasses (:class:`ControllerConfig`, :class:`SolverConfig`) are plain Python,
   hashable, and safe to close over or mark static under ``jit``;
-* :class:`EnvParams` (in :mod:`jcbf.env`) carries the same floats as arrays, so that a
+* :class:`EnvParams` (in :mod:`jcbf.model.env`) carries the same floats as arrays, so that a
   parameter sweep is a ``vmap``.
 """
 
@@ -30,7 +30,7 @@ NEIGHBOUR_MODELS = ("velocity", "reciprocal")
 class SolverConfig:
     """Which QP solver to use and its settings. Static under jit (hashable).
 
-    ``exact`` (the default) is the finite active-set solver of :mod:`jcbf.qp.exact`;
+    ``exact`` (the default) is the finite active-set solver of :mod:`jcbf.model.qp.exact`;
     ``osqp`` is jaxopt's BoxOSQP, the generic reference. ``tol``, ``maxiter`` and
     ``check_infeasibility`` apply to osqp only.
     """

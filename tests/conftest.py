@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
-from jcbf import controller, env, qp
 from jcbf.config import ControllerConfig, SolverConfig
+from jcbf.model import controller, env, qp
 from jcbf.scenarios import Scenario, validate_scenario
 
 # CI draws the same hypothesis examples on every run, so a red run always reproduces;

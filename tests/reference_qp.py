@@ -2,14 +2,14 @@
 
 Everything here is NumPy + Clarabel (an interior-point solver), independent of JAX and of
 the project's solvers. Problems are in the inequality form of
-:func:`jcbf.qp.inequality_form`: ``min 0.5 x^T diag(q) x  s.t.  A x <= b`` on the rows where
+:func:`jcbf.model.qp.inequality_form`: ``min 0.5 x^T diag(q) x  s.t.  A x <= b`` on the rows where
 ``mask``, x = (u_x, u_y, delta), rows ordered [CLF, K CBF rows, 4 box rows].
 
 * :func:`reference_solve` solves the QP;
 * :func:`cbf_box_feasible` / :func:`feasibility_margin` decide whether the CBF rows and the
   box have a common point (the QP's feasibility question; the CLF row has a slack);
 * :func:`random_problems` draws realistic instances (rows built from random states exactly
-  as :func:`jcbf.cbf.agent_qp` builds them) mixed with degenerate and infeasible ones.
+  as :func:`jcbf.model.cbf.agent_qp` builds them) mixed with degenerate and infeasible ones.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def _settings(**overrides) -> clarabel.DefaultSettings:
 def _active_rows(a, b, mask):
     """The rows where mask, in float64. A row whose u-part has a squared norm that
     underflows in a's own dtype (|a| < ~1e-19 in float32) has that part read as zero, as
-    jcbf.qp.kkt.normalize_rows and the solvers have it (XLA on CPU flushes subnormals)."""
+    jcbf.model.qp.kkt.normalize_rows and the solvers have it (XLA on CPU flushes subnormals)."""
     a = np.asarray(a)
     dtype = a.dtype if np.issubdtype(a.dtype, np.floating) else np.dtype(np.float64)
     with np.errstate(under="ignore"):
@@ -125,7 +125,7 @@ def cbf_box_feasible(a, b, mask) -> bool:
 
 
 def _inequality_form(clf_a, clf_b, g, h, cbf_mask, u_max, xi):
-    """NumPy twin of jcbf.qp.inequality_form for one problem (float64)."""
+    """NumPy twin of jcbf.model.qp.inequality_form for one problem (float64)."""
     k = g.shape[0]
     q = np.array([2.0, 2.0, 2.0 * xi])
     a = np.zeros((1 + k + NUM_BOX_ROWS, 3))
@@ -150,7 +150,7 @@ def _random_direction(rng, size=None):
 
 
 def _random_state(rng, num_agents, num_obstacles, crowded):
-    """One agent's local view: rows as jcbf.cbf.agent_qp builds them (float64)."""
+    """One agent's local view: rows as jcbf.model.cbf.agent_qp builds them (float64)."""
     r_agent, r_obstacle = 0.15, 0.5
     zeta_a, zeta_o = rng.uniform(0.1, 10.0, 2)
     eta_a, eta_o = rng.uniform(1.0, 2.0, 2)
@@ -259,12 +259,12 @@ def random_problems(rng: np.random.Generator, n: int, k: int = 12, *, num_agents
     """Draw n random QPs in inequality form, with k = num_agents + num_obstacles CBF rows.
 
     A fraction ``1 - degenerate`` is realistic (random local states, rows exactly as
-    jcbf.cbf.agent_qp builds them, ~a tenth of those crowded); the rest cycle through the
+    jcbf.model.cbf.agent_qp builds them, ~a tenth of those crowded); the rest cycle through the
     degenerate and infeasible kinds of :data:`KINDS`.
 
     Returns a dict of arrays cast to `dtype`: q [n, 3], a [n, R, 3], b [n, R], mask [n, R]
     (R = 1 + k + 4) and kind [n] (str, an entry of KINDS). Masked-out rows are zeroed
-    (A = 0, b = 1) as in jcbf.qp.inequality_form, except for the kind "junk_mask".
+    (A = 0, b = 1) as in jcbf.model.qp.inequality_form, except for the kind "junk_mask".
     """
     if not 0 < num_agents <= k:
         raise ValueError(f"need 0 < num_agents <= k, got num_agents={num_agents}, k={k}")

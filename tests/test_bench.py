@@ -8,7 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from jcbf import bench, reference, scenarios
+from jcbf import bench, scenarios
+from jcbf.bench import reference
 
 
 def test_reference_loop_computes_env_step_controls():

@@ -1,4 +1,4 @@
-"""Tests of jcbf.cbf: barrier values, the class-K function, and the QP rows.
+"""Tests of jcbf.model.cbf: barrier values, the class-K function, and the QP rows.
 
 The rows are checked against the paper's inequalities (DESIGN 1) written out here in
 NumPy: a control satisfies a row in the solver's ``g . u <= h`` form iff it satisfies the
@@ -15,8 +15,8 @@ import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from jcbf import qp
-from jcbf.cbf import agent_qp, barrier, class_k
+from jcbf.model import qp
+from jcbf.model.cbf import agent_qp, barrier, class_k
 
 
 def test_barrier_hand_values():

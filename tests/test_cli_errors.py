@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from jcbf import checkpoint, evaluate, plot, rollout, sweep, train
+from jcbf import evaluate, plot, rollout, sweep, train
+from jcbf.train import checkpoint
 
 UNWRITABLE = "/proc/jcbf-cannot-write-here"
 

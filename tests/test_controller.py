@@ -1,4 +1,4 @@
-"""Tests of jcbf.controller: decentralisation, invariances, idle and infeasible agents.
+"""Tests of jcbf.model.controller: decentralisation, invariances, idle and infeasible agents.
 
 Each property runs with the reference solver (jaxopt BoxOSQP) and with the exact solver.
 """
@@ -15,7 +15,7 @@ from conftest import N_AGENTS, N_OBSTACLES, make_params, make_scenario, make_sta
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from jcbf import qp
+from jcbf.model import qp
 
 SIGMA = 2.0
 R_AGENT, R_OBS = 0.15, 0.5

@@ -20,7 +20,9 @@ import numpy as np
 import pytest
 from conftest import make_params, make_scenario, make_state
 
-from jcbf import env, metrics, policy
+from jcbf import policies as policy
+from jcbf.model import env
+from jcbf.rollout import metrics
 
 BASE = make_scenario(starts=[[-3.0, 0.0], [0.0, 3.0], [3.0, 0.0]],
                      goals=[[3.0, 0.0], [0.0, -3.0], [-3.0, 0.0]],
@@ -133,8 +135,7 @@ def test_agent_at_goal_gets_zero_control_and_reward_once_reached():
 
 
 def test_no_neighbours_case_really_has_none_and_crowded_has_all():
-    from jcbf import graph
-
+    from jcbf.model import graph
     lonely, crowd = _state(CASES["no_neighbours"]), _state(CASES["every_neighbour"])
     for state, expected in ((lonely, False), (crowd, True)):
         a = graph.agent_neighbours(state.positions, PARAMS.agent_mask, PARAMS.sigma)

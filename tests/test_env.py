@@ -1,4 +1,4 @@
-"""Tests of jcbf.env: dynamics, box bound, reaching, episode end, reward, reset, padding.
+"""Tests of jcbf.model.env: dynamics, box bound, reaching, episode end, reward, reset, padding.
 
 Expected values are computed independently here (NumPy, float64) from the model of
 DESIGN 1, never from the module's own output.
@@ -14,7 +14,7 @@ from conftest import N_AGENTS, N_OBSTACLES, make_params, make_scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jcbf import env
+from jcbf.model import env
 
 DT = 0.05
 U_MAX = 0.5

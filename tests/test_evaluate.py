@@ -14,7 +14,7 @@ from conftest import make_scenario
 
 from jcbf import evaluate, rollout, sweep, train
 from jcbf.config import ControllerConfig, dump_config
-from jcbf.records import load_rollout, validate_record
+from jcbf.rollout.records import load_rollout, validate_record
 from jcbf.scenarios import write_scenario_file
 
 MAX_STEPS = 10

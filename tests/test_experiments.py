@@ -1,4 +1,4 @@
-"""jcbf.experiments, jcbf.plot_experiments and the paper's experiment scripts
+"""jcbf.paper, jcbf.plot.experiments and the paper's experiment scripts
 (experiments/poc.py, feasibility.py, generalization.py, summary.py) at --quick scale.
 
 One tiny run is trained once per module (the problem and PPO/policy sizes of
@@ -18,12 +18,13 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import experiments as ex
-from jcbf import ppo, train
-from jcbf.errors import InputError
-from jcbf.plot_experiments import plot_agent_trace, plot_metric_bars
-from jcbf.policy import PolicyConfig
-from jcbf.records import load_rollout, validate_record
+from jcbf import paper as ex
+from jcbf import train
+from jcbf.common.errors import InputError
+from jcbf.plot.experiments import plot_agent_trace, plot_metric_bars
+from jcbf.policies import PolicyConfig
+from jcbf.rollout.records import load_rollout, validate_record
+from jcbf.train import ppo
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

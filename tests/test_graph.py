@@ -1,4 +1,4 @@
-"""Tests of jcbf.graph: who senses whom (DESIGN 1), against hand cases and plain loops."""
+"""Tests of jcbf.model.graph: who senses whom (DESIGN 1), against hand cases and plain loops."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from jcbf import graph
+from jcbf.model import graph
 
 SIGMA = 2.0
 

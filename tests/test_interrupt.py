@@ -17,9 +17,10 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import checkpoint, evaluate
-from jcbf.records import load_rollout
+from jcbf import evaluate
+from jcbf.rollout.records import load_rollout
 from jcbf.scenarios import write_scenario_file
+from jcbf.train import checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],

@@ -13,8 +13,10 @@ import jax
 import numpy as np
 import pytest
 
-from jcbf import env, evaluate, ppo, train
+from jcbf import evaluate, train
+from jcbf.model import env
 from jcbf.scenarios import get_scenario
+from jcbf.train import ppo
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""Tests of jcbf.metrics against trajectories whose metrics are worked out by hand."""
+"""Tests of jcbf.rollout.metrics against trajectories whose metrics are worked out by hand."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from jcbf.metrics import (
+from jcbf.rollout.metrics import (
     METRIC_KEYS,
     NO_PAIR_CLEARANCE,
     batch_metrics,
@@ -21,7 +21,7 @@ from jcbf.metrics import (
     metrics_from_record,
     summarize,
 )
-from jcbf.records import validate_record
+from jcbf.rollout.records import validate_record
 
 DT = 0.05
 U_MAX = 0.5

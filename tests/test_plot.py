@@ -14,7 +14,7 @@ import pytest
 
 from jcbf import scenarios
 from jcbf.plot import main, plot_rollout, plot_scenario
-from jcbf.records import save_rollout, validate_record
+from jcbf.rollout.records import save_rollout, validate_record
 from jcbf.scenarios import Scenario
 
 REPO = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""Tests of jcbf.policy: the GNN's invariances (paper IV-C), masking, and the distribution.
+"""Tests of jcbf.policies: the GNN's invariances (paper IV-C), masking, and the distribution.
 
 Every jitted function is module level and sees few shapes: the canonical N = 3 agents,
 M = 2 obstacles (plus one unpadded 2 x 1 shape), so each compiles once. The network
@@ -19,9 +19,10 @@ from conftest import make_params, make_scenario, make_state
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from jcbf import policy, rollout
+from jcbf import policies as policy
+from jcbf import rollout
 from jcbf.config import ETA_RANGE, ZETA_RANGE
-from jcbf.policy import PolicyConfig
+from jcbf.policies import PolicyConfig
 
 SCENARIO = make_scenario(
     starts=[[-1.0, -1.0], [1.0, -1.2], [0.0, 1.5]],

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import env, ppo
 from jcbf.config import ControllerConfig
-from jcbf.policy import PolicyConfig
+from jcbf.model import env
+from jcbf.policies import PolicyConfig
+from jcbf.train import ppo
 
 # A small two-agent swap past one obstacle; 5-step episodes, so the 8-step rollouts below
 # cross episode boundaries and exercise the auto-reset.

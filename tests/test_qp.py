@@ -14,9 +14,9 @@ import reference_qp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jcbf import cbf, qp
 from jcbf.config import SolverConfig
-from jcbf.qp import kkt
+from jcbf.model import cbf, qp
+from jcbf.model.qp import kkt
 
 OSQP = SolverConfig(name="osqp")
 NUM_AUDIT = 400  # instances; the rates below were measured on exactly these (seed 7)

@@ -1,4 +1,4 @@
-"""Tests of the exact QP solver (jcbf.qp.exact) against Clarabel, OSQP, KKT and finite
+"""Tests of the exact QP solver (jcbf.model.qp.exact) against Clarabel, OSQP, KKT and finite
 differences, and of its benchmark (python -m jcbf.bench qp).
 
 The agreement numbers are printed (run with ``pytest -s``) as well as asserted.
@@ -17,9 +17,10 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from reference_qp import KINDS, feasibility_margin, random_problems, reference_solve
 
-from jcbf import bench, cbf, qp
+from jcbf import bench
 from jcbf.config import SolverConfig
-from jcbf.qp import exact
+from jcbf.model import cbf, qp
+from jcbf.model.qp import exact
 
 EXACT = SolverConfig(name="exact")
 OSQP_TIGHT = SolverConfig(name="osqp", tol=1e-5, maxiter=20000)
@@ -48,7 +49,7 @@ _solve_exact = jax.jit(lambda prob: qp.solve(prob, EXACT))
 
 
 def _solve_batch(problems: dict, solver: SolverConfig):
-    """u [B, 2] and status [B] from jcbf.qp.solve on CLFCBFQPs rebuilt from the arrays."""
+    """u [B, 2] and status [B] from jcbf.model.qp.solve on CLFCBFQPs rebuilt from the arrays."""
     f = jax.jit(jax.vmap(lambda q, a, b, m: qp.solve(_problem(q, a, b, m), solver)))
     sol = f(problems["q"], problems["a"], problems["b"], problems["mask"])
     return np.asarray(sol.u), np.asarray(sol.status)

@@ -1,4 +1,4 @@
-"""Tests of jcbf.rollout and jcbf.records: episodes, batched rollouts, rollout files, CLI."""
+"""Tests of jcbf.rollout and jcbf.rollout.records: episodes, batched rollouts, files, CLI."""
 
 from __future__ import annotations
 
@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 from conftest import make_params, make_scenario
 
-from jcbf import env, metrics, qp, records, rollout
-from jcbf.errors import InputError
+from jcbf import rollout
+from jcbf.common.errors import InputError
+from jcbf.model import env, qp
+from jcbf.rollout import metrics, records
 from jcbf.scenarios import NAMED_SCENARIOS
 
 REPO = Path(__file__).resolve().parents[1]

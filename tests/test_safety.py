@@ -1,4 +1,4 @@
-"""Tests of jcbf.safety: each cause on a hand-built record, and the reciprocal model's
+"""Tests of jcbf.rollout.safety: each cause on a hand-built record, and the reciprocal model's
 claim (no new agent overlaps while the QPs are solved) on closed-loop episodes."""
 
 from __future__ import annotations
@@ -8,8 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 from conftest import make_scenario
 
-from jcbf import env, rollout, safety
+from jcbf import rollout
 from jcbf.config import ControllerConfig
+from jcbf.model import env
+from jcbf.rollout import safety
 
 
 def record(positions, controls, feasible, cbf_params, dt, obstacles=(), obstacle_radii=()):

@@ -1,4 +1,4 @@
-"""Tests of jcbf.sweep (grid-search fixed-CBF baseline) and jcbf.plot_sweep."""
+"""Tests of jcbf.sweep (grid-search fixed-CBF baseline) and jcbf.plot.sweep."""
 
 from __future__ import annotations
 
@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import records, rollout, sweep
+from jcbf import rollout, sweep
+from jcbf.common.errors import InputError
 from jcbf.config import ControllerConfig
-from jcbf.errors import InputError
-from jcbf.plot_sweep import plot_sweep_heatmap
+from jcbf.plot.sweep import plot_sweep_heatmap
+from jcbf.rollout import records
 from jcbf.scenarios import write_scenario_file
 
 REPO = Path(__file__).resolve().parents[1]

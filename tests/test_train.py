@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import checkpoint, evaluate, ppo, train
-from jcbf.policy import PolicyConfig
-from jcbf.records import load_rollout, validate_record
+from jcbf import evaluate, train
+from jcbf.policies import PolicyConfig
+from jcbf.rollout.records import load_rollout, validate_record
 from jcbf.scenarios import write_scenario_file
+from jcbf.train import checkpoint, ppo
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -87,8 +88,7 @@ def test_checkpoint_round_trip_is_exact(uninterrupted):
 
 
 def ppo_env_params():
-    from jcbf import env
-
+    from jcbf.model import env
     return env.make_env_params(SCENARIO, CONFIG.controller)
 
 
@@ -111,7 +111,7 @@ def test_corrupt_latest_checkpoint_falls_back_to_the_previous_one(uninterrupted,
 
 
 def test_training_refuses_a_folder_with_checkpoints_unless_resuming(uninterrupted):
-    from jcbf.errors import InputError
+    from jcbf.common.errors import InputError
 
     with pytest.raises(InputError, match="--resume"):
         train.train(CONFIG, SCENARIO, uninterrupted[0], progress=False)
@@ -216,8 +216,10 @@ def test_evaluate_cli_rejects_bad_input(argv, message, tmp_path, capsys):
 TWO_DEVICES = textwrap.dedent("""
     import dataclasses, jax, numpy as np
     from conftest import make_scenario
-    from jcbf import env, ppo, train
-    from jcbf.policy import PolicyConfig
+    from jcbf import train
+    from jcbf.model import env
+    from jcbf.train import ppo
+    from jcbf.policies import PolicyConfig
     assert len(jax.devices()) == 2, jax.devices()
     scen = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
                          [[0.0, 0.0]], max_steps=5, perturb=0.1)

@@ -1,0 +1,7 @@
+"""`python -m jcbf.bench`."""
+
+import sys
+
+from jcbf.bench import main
+
+sys.exit(main())

@@ -1,0 +1,7 @@
+"""`python -m jcbf.rollout`."""
+
+import sys
+
+from jcbf.rollout import main
+
+sys.exit(main())
