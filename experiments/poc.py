@@ -29,7 +29,8 @@ from pathlib import Path
 
 from jcbf import paper as ex
 from jcbf import plot
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.config import to_jsonable
 from jcbf.plot import experiments as plot_experiments

@@ -23,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcbf import rollout
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.common.files import atomic_write, check_writable
 from jcbf.config import NEIGHBOUR_MODELS, ControllerConfig, dump_config
 from jcbf.model import env

@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 
 from jcbf import paper as ex
-from jcbf.common.errors import cli_main
+from jcbf.cli.common import cli_main
 
 
 @cli_main

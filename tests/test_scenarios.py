@@ -15,7 +15,8 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.scenarios import (
     NAMED_SCENARIOS,
     Scenario,
@@ -635,7 +636,7 @@ def test_cli_subprocess_has_no_traceback(tmp_path):
     path.write_text('{"name": "x", "starts": [[0, NaN]], "goals": [[1, 1]], "obstacles": []}')
     code = (
         "import sys\n"
-        "from jcbf.common.errors import cli_main\n"
+        "from jcbf.cli.common import cli_main\n"
         "from jcbf.scenarios import get_scenario\n"
         "main = cli_main(lambda: print(get_scenario(path=sys.argv[1]).name))\n"
         "sys.exit(main())\n"

@@ -59,7 +59,8 @@ import numpy as np
 
 from jcbf import policies as policy
 from jcbf import rollout, scenarios
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.config import ControllerConfig, SolverConfig, to_jsonable
 from jcbf.model import cbf, controller, env, qp
 from jcbf.model.qp import exact

@@ -1,34 +1,34 @@
-"""User-facing input errors and the CLI wrapper that reports them.
+"""Input errors that name what was wrong.
 
-Every command-line entry point runs through :func:`cli_main`: an :class:`InputError`
-becomes one line on stderr (``error: <message>``) and exit status 2, with no traceback.
-Anything else is a bug and keeps its traceback.
+Library code raises :class:`InputError` (a ``ValueError``) whose message names the
+*field* at fault (``num_seeds must be an integer >= 1, got 0``). Only the CLI layer
+(:mod:`jcbf.cli`) knows flags: it maps an error's field to the flag that set it and
+prints one line (``error: --seeds must be an integer >= 1, got 0``) with exit status 2.
 """
 
 from __future__ import annotations
 
-import functools
-import sys
-from collections.abc import Callable
-
 
 class InputError(ValueError):
-    """Bad user input. The message is one line that names the field, index or flag."""
+    """Bad input. The message is one line that names the field, index or flag.
 
+    ``field`` (optional) is the library name of the value at fault and ``detail`` the
+    rest of the message, so that ``str(err) == f"{field} {detail}"``; the CLI layer
+    rewrites it as ``f"{flag} {detail}"``.
+    """
 
-EXIT_INPUT_ERROR = 2
+    def __init__(self, message: str, *, field: str | None = None, detail: str | None = None):
+        super().__init__(message)
+        self.field = field
+        self.detail = detail
 
+    @classmethod
+    def for_field(cls, field: str, detail: str) -> InputError:
+        """The error ``"<field> <detail>"``, e.g. ``for_field("seed", "must be >= 0")``."""
+        return cls(f"{field} {detail}", field=field, detail=detail)
 
-def cli_main(fn: Callable[..., int | None]) -> Callable[..., int]:
-    """Wrap a CLI ``main(argv)`` so that input errors exit 2 with a one-line message."""
-
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs) -> int:
-        try:
-            code = fn(*args, **kwargs)
-        except InputError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return EXIT_INPUT_ERROR
-        return 0 if code is None else int(code)
-
-    return wrapper
+    def renamed(self, name: str) -> InputError:
+        """The same error with its field called `name` (a flag, say)."""
+        if self.field is None:
+            return self
+        return InputError.for_field(name, self.detail)

@@ -1,12 +1,17 @@
-"""Atomic file output: a file appears under its final name complete, or not at all."""
+"""Atomic file output (a file appears under its final name complete, or not at all), and
+the one JSON writer every output uses."""
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
+
+import numpy as np
 
 from jcbf.common.errors import InputError
 
@@ -51,3 +56,42 @@ def check_writable(path: str | os.PathLike, what: str = "file") -> None:
             pass
     except OSError as err:
         raise InputError(f"cannot write {what} '{path}': {err.strerror}") from None
+
+
+def write_text(path: str | os.PathLike, text: str, what: str = "file") -> Path:
+    """Write `text` (UTF-8) to `path` atomically (:func:`atomic_write`)."""
+    return atomic_write(path, lambda fh: fh.write(text.encode("utf-8")), what)
+
+
+def finite_or_none(x) -> float | None:
+    """`x` as a float, or None when it is NaN or infinite (JSON has no NaN)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def plain_json(data: Any) -> Any:
+    """Nested data as plain JSON values: mappings with string keys, NumPy scalars and
+    arrays as numbers and lists, non-finite floats as None, paths as strings."""
+    if isinstance(data, Mapping):
+        return {str(k): plain_json(v) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [plain_json(v) for v in data]
+    if isinstance(data, np.ndarray):
+        return plain_json(data.tolist())
+    if isinstance(data, bool | np.bool_):
+        return bool(data)
+    if isinstance(data, int | np.integer):
+        return int(data)
+    if isinstance(data, float | np.floating):
+        return finite_or_none(data)
+    if isinstance(data, Path):
+        return str(data)
+    return data
+
+
+def write_json(path: str | os.PathLike, data: Any, what: str = "file", *,
+               sort_keys: bool = True) -> Path:
+    """Write `data` (:func:`plain_json` of it) as indented JSON with a final newline,
+    atomically. NaN never reaches the file (it becomes null)."""
+    text = json.dumps(plain_json(data), indent=2, sort_keys=sort_keys, allow_nan=False) + "\n"
+    return write_text(path, text, what)

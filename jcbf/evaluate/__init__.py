@@ -35,7 +35,8 @@ import jax
 
 from jcbf import plot, rollout
 from jcbf import policies as policy
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.common.files import atomic_write, check_writable
 from jcbf.config import SOLVERS, ControllerConfig, SolverConfig, to_jsonable
 from jcbf.model import env

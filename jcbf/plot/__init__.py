@@ -31,7 +31,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.common.files import atomic_write
 from jcbf.config import CBF_PARAM_NAMES, ETA_RANGE, ZETA_RANGE, ControllerConfig
 from jcbf.rollout.records import load_rollout, validate_record

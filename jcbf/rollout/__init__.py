@@ -31,7 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.config import ETA_RANGE, SOLVERS, ZETA_RANGE, ControllerConfig, SolverConfig
 from jcbf.model import env, qp

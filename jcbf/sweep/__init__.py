@@ -56,7 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcbf import rollout
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.common.files import atomic_write, check_writable
 from jcbf.config import ETA_RANGE, SOLVERS, ZETA_RANGE, ControllerConfig, SolverConfig, to_jsonable
 from jcbf.model import env

@@ -40,7 +40,8 @@ from pathlib import Path
 import jax
 from tqdm import tqdm
 
-from jcbf.common.errors import InputError, cli_main
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
 from jcbf.common.files import atomic_write, check_writable
 from jcbf.config import SOLVERS, ControllerConfig, SolverConfig, dump_config, to_jsonable
 from jcbf.model import env
