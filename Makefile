@@ -14,10 +14,15 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## Fast test suite (what CI runs): everything not marked slow, plus ruff.
+## Fast test suite (what CI runs): ruff, the layering contract (import-linter), then
+## everything not marked slow, on every core (pytest-xdist, one test file per worker at a
+## time), sharing compiled programs through JAX's persistent cache in .cache/jax-tests.
+JAX_TEST_CACHE := $(CURDIR)/.cache/jax-tests
 test: $(STAMP)
 	$(VENV)/bin/ruff check jcbf tests experiments
-	$(PY) -m pytest -q -m "not slow"
+	$(VENV)/bin/lint-imports
+	mkdir -p $(JAX_TEST_CACHE)
+	JAX_COMPILATION_CACHE_DIR=$(JAX_TEST_CACHE) $(PY) -m pytest -q -m "not slow" -n auto --dist loadfile
 
 ## Long-running tests (learning, large sweeps).
 test-slow: $(STAMP)
@@ -25,6 +30,7 @@ test-slow: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check jcbf tests experiments
+	$(VENV)/bin/lint-imports
 
 ## Side-by-side benchmarks on this machine: reference loop, train, env, qp (all in one process).
 bench: $(STAMP)
@@ -58,4 +64,4 @@ experiments: $(STAMP)
 	$(PY) experiments/summary.py --results results
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis .cache

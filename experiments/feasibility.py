@@ -31,6 +31,7 @@ from pathlib import Path
 
 from jcbf import paper as ex
 from jcbf import plot, sweep
+from jcbf.cli import experiments as excli
 from jcbf.cli.common import cli_main
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
@@ -41,11 +42,11 @@ SCENARIOS = ("narrow_passage", "cross", "singularity")
 LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF"}
 
 
-def build_parser() -> ex.ExperimentParser:
-    parser = ex.ExperimentParser(prog="python experiments/feasibility.py",
+def build_parser() -> excli.ExperimentParser:
+    parser = excli.ExperimentParser(prog="python experiments/feasibility.py",
                                  description=__doc__.split("\n\n")[0],
-                                 epilog=ex.scale_epilog(grid=True))
-    ex.add_scale_arguments(parser, default_out="results/feasibility", grid=True)
+                                 epilog=excli.scale_epilog(grid=True))
+    excli.add_scale_arguments(parser, default_out="results/feasibility", grid=True)
     parser.add_argument("--scenarios", nargs="+", metavar="NAME", default=list(SCENARIOS),
                         help=f"scenarios to run (default: {' '.join(SCENARIOS)})")
     runs = parser.add_mutually_exclusive_group()
@@ -111,14 +112,14 @@ def run_location(args, out: Path, name: str) -> Path:
     return out / name / "run"
 
 
-@cli_main
+@cli_main(flags=excli.FLAGS)
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    scale = ex.resolve_scale(args)
+    scale = excli.resolve_scale(args)
     names = list(dict.fromkeys(args.scenarios))
     for name in names:
         get_scenario(name)  # unknown names: one-line error before any work
-    seeds = ex.seed_range(0, scale.seeds)
+    seeds = excli.seed_range(0, scale.seeds)
     sweep.grid_axes(num_zeta=scale.grid[0], num_eta=scale.grid[1])
     out = Path(args.out)
     check_writable(out / ex.CONFIG_FILE, "output folder (--out)")
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in names:
             if not (Path(args.runs_dir) / name).is_dir():
                 raise InputError(f"--runs-dir: '{args.runs_dir}' has no run folder '{name}'")
-            given[name] = ex.load_run(Path(args.runs_dir) / name, flag="--runs-dir")
+            given[name] = ex.load_run(Path(args.runs_dir) / name, field="runs_dir")
     configs = {name: ex.train_config(name, scale, args.seed) for name in names}
     ex.write_json(out / ex.CONFIG_FILE, {
         "experiment": "feasibility (paper Fig. 4)",

@@ -36,11 +36,11 @@ from pathlib import Path
 
 from jcbf import paper as ex
 from jcbf import plot, sweep
+from jcbf.cli import experiments as excli
 from jcbf.cli.common import cli_main
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.config import to_jsonable
-from jcbf.plot import experiments as plot_experiments
 from jcbf.scenarios import get_scenario
 
 SCENARIO = "generalization"
@@ -48,12 +48,12 @@ DEFAULT_SEARCH_FIRST_SEED = 1000
 LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF", "random": "random CBF"}
 
 
-def build_parser() -> ex.ExperimentParser:
+def build_parser() -> excli.ExperimentParser:
     c, q = ex.CPU_SCALE, ex.QUICK_SCALE
-    parser = ex.ExperimentParser(prog="python experiments/generalization.py",
+    parser = excli.ExperimentParser(prog="python experiments/generalization.py",
                                  description=__doc__.split("\n\n")[0],
-                                 epilog=ex.scale_epilog(grid=True))
-    ex.add_scale_arguments(
+                                 epilog=excli.scale_epilog(grid=True))
+    excli.add_scale_arguments(
         parser, default_out="results/generalization", grid=True,
         seeds_help=f"grid-search seeds (default {c.seeds}; --quick {q.seeds})")
     parser.add_argument("--search-first-seed", type=int, default=DEFAULT_SEARCH_FIRST_SEED,
@@ -69,16 +69,16 @@ def build_parser() -> ex.ExperimentParser:
     return parser
 
 
-@cli_main
+@cli_main(flags=excli.FLAGS)
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    scale = ex.resolve_scale(args)
+    scale = excli.resolve_scale(args)
     scenario = get_scenario(SCENARIO)
-    search_seeds = ex.seed_range(args.search_first_seed, scale.seeds, "--search-first-seed",
+    search_seeds = excli.seed_range(args.search_first_seed, scale.seeds, "--search-first-seed",
                                  "--seeds")
     default_test = (ex.QUICK_SCALE if args.quick else ex.CPU_SCALE).seeds
     num_test = default_test if args.test_seeds is None else args.test_seeds
-    test_seeds = ex.seed_range(args.test_first_seed, num_test, "--test-first-seed",
+    test_seeds = excli.seed_range(args.test_first_seed, num_test, "--test-first-seed",
                                "--test-seeds")
     overlap = set(search_seeds) & set(test_seeds)
     if overlap:
@@ -120,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
                                                        **policy.describe()})
     plot.plot_rollout(online.record(test_seeds[0]), out / "online.png",
                       title=f"{SCENARIO}, online CBF, seed {test_seeds[0]}")
-    plot_experiments.plot_metric_bars(
+    plot.plot_metric_bars(
         {ev.method: ev.summary for ev in methods}, out / "bars.png", ("spl", "pct_speed"),
         method_labels=LABELS,
         title=f"{SCENARIO}: {len(test_seeds)} shifted layouts (seeds "

@@ -29,11 +29,11 @@ from pathlib import Path
 
 from jcbf import paper as ex
 from jcbf import plot
+from jcbf.cli import experiments as excli
 from jcbf.cli.common import cli_main
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.config import to_jsonable
-from jcbf.plot import experiments as plot_experiments
 from jcbf.scenarios import get_scenario
 
 SCENARIO = "poc"
@@ -42,11 +42,11 @@ LABELS = {"online": "online CBF", "fixed_min": "fixed CBF at the trace's minimum
           "fixed_max": "fixed CBF at the trace's maximum"}
 
 
-def build_parser() -> ex.ExperimentParser:
-    parser = ex.ExperimentParser(prog="python experiments/poc.py",
+def build_parser() -> excli.ExperimentParser:
+    parser = excli.ExperimentParser(prog="python experiments/poc.py",
                                  description=__doc__.split("\n\n")[0],
-                                 epilog=ex.scale_epilog(grid=False))
-    ex.add_scale_arguments(parser, default_out="results/poc")
+                                 epilog=excli.scale_epilog(grid=False))
+    excli.add_scale_arguments(parser, default_out="results/poc")
     parser.add_argument("--run", metavar="RUN_DIR", default=None,
                         help="use this trained run folder (jcbf.train) instead of training")
     parser.add_argument("--agent", type=int, default=DEFAULT_AGENT,
@@ -55,15 +55,15 @@ def build_parser() -> ex.ExperimentParser:
     return parser
 
 
-@cli_main
+@cli_main(flags=excli.FLAGS)
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    scale = ex.resolve_scale(args)
+    scale = excli.resolve_scale(args)
     scenario = get_scenario(SCENARIO)
     if not 0 <= args.agent < scenario.num_agents:
         raise InputError(f"--agent must be an agent index in [0, "
                             f"{scenario.num_agents - 1}], got {args.agent}")
-    seeds = ex.seed_range(0, scale.seeds)
+    seeds = excli.seed_range(0, scale.seeds)
     config = ex.train_config(SCENARIO, scale, args.seed)
     out = Path(args.out)
     check_writable(out / ex.CONFIG_FILE, "output folder (--out)")
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                                                        **policy.describe()})
     plot.plot_rollout(record, out / "online.png",
                       title=f"poc, online CBF, seed {seeds[0]}")
-    plot_experiments.plot_agent_trace(
+    plot.plot_agent_trace(
         record, args.agent, out / "trace.png", low, high,
         title=f"poc, online CBF, seed {seeds[0]}: agent {args.agent} (dashed: min / max)")
     for ev in methods[1:]:

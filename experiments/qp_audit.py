@@ -2,7 +2,7 @@
 
     python experiments/qp_audit.py [--solver osqp|exact] [--num 2000] [--seed 0] [--json P]
 
-Prints, for each kind of instance (tests/reference_qp.py), how the solver's status
+Prints, for each kind of instance (:data:`jcbf.bench.instances.KINDS`), how the solver's status
 compares with the reference verdict, the false-flag rate (INFEASIBLE on a feasible
 instance), the miss rate (a "solution" of an infeasible instance), the unconverged rate,
 and the largest |u - u_ref| on instances both solve. The README quotes its output.
@@ -13,30 +13,23 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import sys
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-import reference_qp  # noqa: E402
-
-from jcbf.config import SolverConfig  # noqa: E402
-from jcbf.model.qp import (  # noqa: E402
-    INFEASIBLE,
-    SOLVED,
-    UNCONVERGED,
-    solve_inequality_form,  # noqa: E402
-)
+from jcbf.bench.clarabel_qp import feasibility_margin, reference_solve
+from jcbf.bench.instances import random_problems
+from jcbf.config import SolverConfig
+from jcbf.model.qp import INFEASIBLE, SOLVED, UNCONVERGED, solve_inequality_form
 
 # Instances whose CBF+box feasibility margin is within this of zero are ambiguous in f32.
 BOUNDARY = 1e-6
 
 
 def audit(solver: str, num: int, seed: int, tol: float = 1e-3) -> dict:
-    probs = reference_qp.random_problems(np.random.default_rng(seed), num)
+    probs = random_problems(np.random.default_rng(seed), num)
     config = SolverConfig(name=solver, tol=tol)
     batched = jax.jit(jax.vmap(lambda q, a, b, m: solve_inequality_form(q, a, b, m, config)))
     x, _, status = jax.device_get(batched(*(jnp.asarray(probs[k]) for k in "q a b mask".split())))
@@ -46,7 +39,7 @@ def audit(solver: str, num: int, seed: int, tol: float = 1e-3) -> dict:
     worst_miss_margin = 0.0  # most negative feasibility margin the solver "solved"
     for i in range(num):
         args = [probs[k][i].astype(np.float64) for k in ("q", "a", "b", "mask")]
-        margin = reference_qp.feasibility_margin(args[1], args[2], args[3])
+        margin = feasibility_margin(args[1], args[2], args[3])
         if abs(margin) < BOUNDARY:
             counts["boundary (excluded)"] += 1
             continue
@@ -65,7 +58,7 @@ def audit(solver: str, num: int, seed: int, tol: float = 1e-3) -> dict:
         if not feasible and s == SOLVED:
             worst_miss_margin = min(worst_miss_margin, margin)
         if feasible and s == SOLVED:
-            x_ref, _ = reference_qp.reference_solve(*args)
+            x_ref, _ = reference_solve(*args)
             max_du = max(max_du, float(np.max(np.abs(x[i][:2] - x_ref[:2]))))
     n_feasible = sum(v for k, v in counts.items() if k.startswith("feasible"))
     n_infeasible = sum(v for k, v in counts.items() if k.startswith("infeasible"))

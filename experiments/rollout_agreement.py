@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcbf import rollout
+from jcbf import policies, rollout
 from jcbf.config import ControllerConfig, SolverConfig
 from jcbf.model import controller, env, qp
 from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
@@ -38,7 +38,7 @@ def main() -> None:
         params_a = env.make_env_params(
             scenario, ControllerConfig(solver=SolverConfig(name=args.solver_a)))
         traj = rollout.compiled_rollout(jax.random.PRNGKey(args.seed), params_a,
-                                        rollout.FixedCBF(theta), scenario.max_steps)
+                                        policies.FixedCBF(theta), scenario.max_steps)
         t_real = int(traj.length)
         solver_b = SolverConfig(name=args.solver_b)
         # The layout the episode really used (reset draws its own perturbation key).

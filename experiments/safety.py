@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcbf import rollout
+from jcbf import policies, rollout
 from jcbf.cli.common import cli_main
 from jcbf.common.errors import InputError
 from jcbf.common.files import atomic_write, check_writable
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.seeds < 1:
         raise InputError(f"--seeds must be >= 1, got {args.seeds}")
-    theta = rollout.parse_cbf_params(args.zeta, args.eta)
+    theta = policies.fixed_cbf_params(args.zeta, args.eta)
     out = Path(args.out)
     check_writable(out / "safety.json", "output folder")
     scenario = get_scenario(args.scenario)

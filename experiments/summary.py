@@ -13,12 +13,13 @@ from __future__ import annotations
 import sys
 
 from jcbf import paper as ex
+from jcbf.cli import experiments as excli
 from jcbf.cli.common import cli_main
 
 
 @cli_main
 def main(argv: list[str] | None = None) -> int:
-    parser = ex.ExperimentParser(prog="python experiments/summary.py",
+    parser = excli.ExperimentParser(prog="python experiments/summary.py",
                                  description=__doc__.split("\n\n")[0])
     parser.add_argument("--results", default="results",
                         help="folder holding the experiments' folders (default results)")

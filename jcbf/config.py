@@ -1,11 +1,15 @@
-"""Typed configuration with the paper's defaults (DESIGN section 1).
+"""Every typed configuration of the project, defined once, with the paper's defaults.
 
-Two kinds of configuration live here:
+* :class:`SolverConfig`, :class:`ControllerConfig`: the model (DESIGN 1);
+* :class:`PolicyConfig`: the GNN's architecture (:mod:`jcbf.policies`);
+* :class:`PPOConfig`, :class:`TrainConfig`: a training run (:mod:`jcbf.train`).
 
-* frozen dataclasses (:class:`ControllerConfig`, :class:`SolverConfig`) are plain Python,
-  hashable, and safe to close over or mark static under ``jit``;
-* :class:`EnvParams` (in :mod:`jcbf.model.env`) carries the same floats as arrays, so that a
-  parameter sweep is a ``vmap``.
+They are frozen dataclasses: plain Python, hashable, safe to close over or mark static
+under ``jit``. :class:`jcbf.model.env.EnvParams` carries the controller's floats as
+arrays, so that a parameter sweep is a ``vmap``. Every field is validated on
+construction; an invalid one raises :class:`~jcbf.common.errors.InputError` (a
+``ValueError``) that names the field. A run writes its resolved config next to its
+outputs (:func:`dump_config`); :func:`train_config_from_dict` reads it back.
 """
 
 from __future__ import annotations
@@ -14,6 +18,9 @@ import dataclasses
 import json
 import math
 from typing import Any
+
+from jcbf.common.errors import InputError
+from jcbf.common.validate import check_int, check_seed
 
 # CBF parameter ranges (DESIGN 1): zeta in [0.1, 10], eta in [1, 2].
 ZETA_RANGE = (0.1, 10.0)
@@ -24,6 +31,9 @@ CBF_PARAM_NAMES = ("zeta_a", "zeta_o", "eta_a", "eta_o")
 SOLVERS = ("osqp", "exact")
 # How an agent's CBF row treats a neighbouring agent (ControllerConfig.neighbour_model).
 NEIGHBOUR_MODELS = ("velocity", "reciprocal")
+# The collision penalty of training runs (TrainConfig); the paper's reward (and so
+# ControllerConfig's default) has none. Why: README, Training, "Reward shaping".
+TRAIN_COLLISION_PENALTY = 5.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +52,8 @@ class SolverConfig:
 
     def __post_init__(self):
         if self.name not in SOLVERS:
-            raise ValueError(f"solver must be one of {SOLVERS}, got {self.name!r}")
+            raise InputError.for_field("solver",
+                                       f"must be one of {SOLVERS}, got {self.name!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,6 +72,7 @@ class ControllerConfig:
     beta: float = 1.0  # weight of the infeasibility penalty in the reward
     # Optional shaping (DESIGN 1), off in the paper's reward: subtracted from an agent's
     # reward on every step that ends with it overlapping another agent or an obstacle.
+    # Training turns it on (TrainConfig's controller: TRAIN_COLLISION_PENALTY).
     collision_penalty: float = 0.0
     # "velocity" (DESIGN 1, the paper): agent i predicts that neighbour j keeps its last
     # velocity v_j and takes the whole barrier decrease, 2 (p_i - p_j)^T (u_i - v_j) >=
@@ -73,15 +85,155 @@ class ControllerConfig:
         for name in ("dt", "u_max", "sigma", "xi", "eps", "goal_tol"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value}")
+                raise InputError.for_field(name,
+                                           f"must be a positive finite number, got {value}")
         if not (math.isfinite(self.beta) and self.beta >= 0):
-            raise ValueError(f"beta must be a non-negative finite number, got {self.beta}")
+            raise InputError.for_field(
+                "beta", f"must be a non-negative finite number, got {self.beta}")
         if self.neighbour_model not in NEIGHBOUR_MODELS:
-            raise ValueError(f"neighbour_model must be one of {NEIGHBOUR_MODELS}, "
+            raise InputError.for_field("neighbour_model",
+                                       f"must be one of {NEIGHBOUR_MODELS}, "
                              f"got {self.neighbour_model!r}")
         if not (math.isfinite(self.collision_penalty) and self.collision_penalty >= 0):
-            raise ValueError("collision_penalty must be a non-negative finite number, "
+            raise InputError.for_field("collision_penalty",
+                                       "must be a non-negative finite number, "
                              f"got {self.collision_penalty}")
+
+
+# Feature sizes: (rich, paper-exact).
+AGENT_EDGE_FEATURES = (6, 4)
+OBSTACLE_EDGE_FEATURES = (4, 2)
+EGO_FEATURES = (5, 0)
+
+
+def _positive_int(name: str, value: Any) -> None:
+    check_int(name, value, 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """Architecture of the GNN policy. Hashable: static under jit.
+
+    hidden: width of every MLP layer; layers: hidden layers per MLP (F_ma, F_mo, F_u);
+    ego_features: the rich variant (True) or the paper-exact one (False, see the module
+    docstring); max_agent_neighbours / max_obstacle_neighbours: None = all pairs, K = the K
+    nearest neighbours of each agent (jcbf.model.graph); init_log_std: log of the std of the
+    pre-squash Gaussian at initialisation.
+    """
+
+    hidden: int = 64
+    layers: int = 2
+    ego_features: bool = True
+    max_agent_neighbours: int | None = None
+    max_obstacle_neighbours: int | None = None
+    init_log_std: float = -0.5
+
+    def __post_init__(self):
+        _positive_int("hidden", self.hidden)
+        _positive_int("layers", self.layers)
+        if not isinstance(self.ego_features, bool):
+            raise InputError.for_field("ego_features",
+                                       f"must be a bool, got {self.ego_features!r}")
+        for name in ("max_agent_neighbours", "max_obstacle_neighbours"):
+            value = getattr(self, name)
+            if value is not None:
+                _positive_int(name, value)
+        value = self.init_log_std
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value):
+            raise InputError.for_field("init_log_std",
+                                       f"must be a finite number, got {value!r}")
+
+    @property
+    def feature_sizes(self) -> tuple[int, int, int]:
+        """(agent-edge, obstacle-edge, ego) feature sizes of this variant."""
+        v = 0 if self.ego_features else 1
+        return AGENT_EDGE_FEATURES[v], OBSTACLE_EDGE_FEATURES[v], EGO_FEATURES[v]
+
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters. Frozen and hashable: static under jit.
+
+    The CPU defaults (64 environments x 128 steps = 8,192 environment-steps, 32,768
+    agent-steps with 4 agents, per update) train ``poc`` in minutes on 2 cores; on a GPU
+    use ``num_envs >= 4096``.
+    """
+
+    num_envs: int = 64
+    num_steps: int = 128  # rollout length per update, per environment
+    epochs: int = 4
+    minibatches: int = 4
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    learning_rate: float = 3e-4
+    max_grad_norm: float = 0.5
+    # Rewards are multiplied by this for learning only (logged returns are raw): it keeps
+    # value targets O(1), so the critic's gradients do not dominate the clipped global norm.
+    reward_scale: float = 0.1
+
+    def __post_init__(self):
+        for name in ("num_envs", "num_steps", "epochs", "minibatches"):
+            value = getattr(self, name)
+            check_int(name, value, 1)
+        if (self.num_envs * self.num_steps) % self.minibatches:
+            raise InputError.for_field(
+                "minibatches", f"({self.minibatches}) must divide num_envs * num_steps "
+                f"({self.num_envs * self.num_steps})")
+        for name, lo, hi in (("gamma", 0.0, 1.0), ("gae_lambda", 0.0, 1.0)):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and lo <= value <= hi):
+                raise InputError.for_field(name, f"must be in [{lo}, {hi}], got {value}")
+        for name in ("clip_eps", "learning_rate", "max_grad_norm", "reward_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError.for_field(name,
+                                           f"must be a positive finite number, got {value}")
+        for name in ("vf_coef", "ent_coef"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise InputError.for_field(
+                    name, f"must be a non-negative finite number, got {value}")
+
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A whole training run. Defaults: poc on this 2-core CPU in a few minutes."""
+
+    scenario: str | None = "poc"
+    scenario_file: str | None = None
+    seed: int = 0
+    updates: int = 150
+    checkpoint_every: int = 10
+    keep_checkpoints: int = 3
+    eval_episodes: int = 20
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
+    # The paper's reward plus a collision penalty: without it PPO learns aggressive
+    # parameters that shave the discrete-time safety margin (README, Training).
+    controller: ControllerConfig = dataclasses.field(
+        default_factory=lambda: ControllerConfig(collision_penalty=TRAIN_COLLISION_PENALTY))
+
+    def __post_init__(self):
+        check_seed("seed", self.seed)
+        for name in ("updates", "checkpoint_every", "keep_checkpoints"):
+            check_int(name, getattr(self, name), 1)
+        check_int("eval_episodes", self.eval_episodes, 0)
+
+
+def train_config_from_dict(data: dict) -> TrainConfig:
+    """Inverse of ``to_jsonable`` for TrainConfig (as read back from config.json)."""
+    data = dict(data)
+    controller = dict(data.pop("controller"))
+    controller["solver"] = SolverConfig(**controller["solver"])
+    return TrainConfig(ppo=PPOConfig(**data.pop("ppo")),
+                       policy=PolicyConfig(**data.pop("policy")),
+                       controller=ControllerConfig(**controller), **data)
 
 
 def to_jsonable(obj: Any) -> Any:

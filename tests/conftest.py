@@ -10,8 +10,18 @@ they reuse the same compiled functions.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
-import jax
+# JAX's persistent compilation cache, shared by the test processes (pytest-xdist
+# workers) and the CLI subprocesses they start (which inherit the environment): a program
+# that one of them compiled is loaded, not compiled again, by the others. The folder is
+# created by the run (`make test` passes one under .cache/; the default is beside the
+# tests). JAX keys entries by the program and its compile options, so a stale entry is
+# never used; only compiles longer than a second are stored.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      str(Path(__file__).resolve().parents[1] / ".cache" / "jax-tests"))
+
+import jax  # noqa: E402  (after the cache folder is set, before anything compiles)
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -8,15 +8,18 @@ import json
 import numpy as np
 import pytest
 
-from jcbf import bench, scenarios
-from jcbf.bench import reference
+from jcbf import scenarios
+from jcbf.bench import reference, reference_bench
+from jcbf.bench.gates import GATE_SHAPES
+from jcbf.bench.ratios import speed_ratios
+from jcbf.cli import bench
 
 
 def test_reference_loop_computes_env_step_controls():
     """The NumPy/Clarabel loop and env.step (exact solver) play the same poc episode to
     the same controls, so dividing their speeds compares equal work."""
-    r = bench.bench_reference(scenarios.poc(), num_steps=20, repeats=1)
-    assert set(r["backends"]) == set(bench.REFERENCE_BACKENDS)
+    r = reference_bench.bench_reference(scenarios.poc(), num_steps=20, repeats=1)
+    assert set(r["backends"]) == set(reference_bench.REFERENCE_BACKENDS)
     for backend, row in r["backends"].items():
         # cvxpy hands this QP to OSQP, whose default stopping accuracy is looser.
         tol = 1e-3 if backend == "cvxpy" else 1e-4
@@ -58,13 +61,13 @@ def test_ratios():
     train = {"rows": [{"num_envs": 64, "agent_steps_per_s": 3e5},
                       {"num_envs": 256, "agent_steps_per_s": 4e5}]}
     qp_report = {"ratios": {"exact_vs_osqp": {"1": 40.0, "4096": 8000.0}}}
-    r = bench._ratios(ref, env_report, train, qp_report)
+    r = speed_ratios(ref, env_report, train, qp_report)
     assert r["rollout_vs_reference"]["value"] == 2000.0 and r["rollout_vs_reference"]["envs"] == 64
     assert r["train_vs_reference"]["value"] == 400.0
     assert r["train_vs_reference"]["default_config_value"] == 300.0
     assert r["exact_vs_osqp"] == {"value": 8000.0, "batch": 4096, "source": "qp bench (QPs/s)"}
     # Without the qp bench: the env bench's largest common batch (E x agents QPs per step).
-    r = bench._ratios(ref, env_report, None, None)
+    r = speed_ratios(ref, env_report, None, None)
     assert r["exact_vs_osqp"]["batch"] == 4 and r["exact_vs_osqp"]["source"].startswith("env")
     assert "train_vs_reference" not in r
 
@@ -99,4 +102,4 @@ def test_gates_cli_writes_a_baseline(tmp_path):
     assert bench.main(["gates", "--update-baseline", "--baseline", str(path)]) == 0
     assert bench.main(["gates", "--baseline", str(path)]) == 0
     data = json.loads(path.read_text())
-    assert set(data["figures"]) == set(bench.GATE_SHAPES)
+    assert set(data["figures"]) == set(GATE_SHAPES)

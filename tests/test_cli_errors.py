@@ -13,7 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from jcbf import evaluate, plot, rollout, sweep, train
+from jcbf import train as training
+from jcbf.cli import evaluate, plot, rollout, sweep, train
+from jcbf.config import dump_config
 from jcbf.train import checkpoint
 
 UNWRITABLE = "/proc/jcbf-cannot-write-here"
@@ -44,11 +46,11 @@ def corrupt_run(tmp_path_factory):
     from test_train import CONFIG, SCENARIO
 
     run_dir = tmp_path_factory.mktemp("corrupt")
-    train.train(CONFIG, SCENARIO, run_dir, progress=False)
-    (run_dir / train.CONFIG_FILE).write_text(train.dump_config(CONFIG))
+    training.train(CONFIG, SCENARIO, run_dir, progress=False)
+    (run_dir / training.CONFIG_FILE).write_text(dump_config(CONFIG))
     from jcbf.scenarios import scenario_to_json
 
-    (run_dir / train.SCENARIO_FILE).write_text(json.dumps(scenario_to_json(SCENARIO)))
+    (run_dir / training.SCENARIO_FILE).write_text(json.dumps(scenario_to_json(SCENARIO)))
     for path in (run_dir / checkpoint.CHECKPOINT_DIR).rglob("*"):
         if path.is_file() and path.stat().st_size > 0 and "metadata" not in path.name:
             path.write_bytes(b"\0garbage")

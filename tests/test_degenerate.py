@@ -21,6 +21,7 @@ import pytest
 from conftest import make_params, make_scenario, make_state
 
 from jcbf import policies as policy
+from jcbf.config import PolicyConfig
 from jcbf.model import env
 from jcbf.rollout import metrics
 
@@ -28,7 +29,7 @@ BASE = make_scenario(starts=[[-3.0, 0.0], [0.0, 3.0], [3.0, 0.0]],
                      goals=[[3.0, 0.0], [0.0, -3.0], [-3.0, 0.0]],
                      obstacles=[[0.0, 0.0], [5.0, 5.0]])
 PARAMS = make_params(BASE)
-POLICY_CONFIG = policy.PolicyConfig(hidden=16)
+POLICY_CONFIG = PolicyConfig(hidden=16)
 NET_PARAMS = policy.init(jax.random.PRNGKey(0), PARAMS, POLICY_CONFIG)
 CLOSED_LOOP_STEPS = 12
 

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import evaluate, rollout, sweep, train
-from jcbf.config import ControllerConfig, dump_config
+from jcbf import policies, sweep, train
+from jcbf.cli import evaluate
+from jcbf.config import ControllerConfig, TrainConfig, dump_config
 from jcbf.rollout.records import load_rollout, validate_record
 from jcbf.scenarios import write_scenario_file
 
@@ -45,7 +46,7 @@ def test_random_policy_writes_eval_folder(scenario_file, tmp_path, capsys):
     assert printed["policy"] == "random" and printed["step"] is None
     result = json.loads((out / "eval.json").read_text())
     assert result["policy"] == "random" and result["checkpoint"] is None
-    assert result["seeds"] == [3, 4] and result["period"] == rollout.RANDOM_CBF_PERIOD
+    assert result["seeds"] == [3, 4] and result["period"] == policies.RANDOM_CBF_PERIOD
     assert result["controller"] == json.loads(dump_config(ControllerConfig()))
     assert len(result["per_episode"]) == 2
     for metric in ("episode_success", "spl", "pct_speed", "collisions", "infeasible_rate"):
@@ -81,7 +82,7 @@ def test_random_policy_uses_the_controller_of_a_given_run(scenario_file, tmp_pat
     # A run folder's config alone is enough: the random policy loads no checkpoint.
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    config = dataclasses.replace(train.TrainConfig(), scenario=None, scenario_file="x.json",
+    config = dataclasses.replace(TrainConfig(), scenario=None, scenario_file="x.json",
                                  controller=ControllerConfig(collision_penalty=2.5))
     (run_dir / train.CONFIG_FILE).write_text(dump_config(config))
     out = tmp_path / "eval"

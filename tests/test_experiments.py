@@ -19,12 +19,11 @@ import pytest
 from conftest import make_scenario
 
 from jcbf import paper as ex
-from jcbf import train
+from jcbf.cli import experiments as excli
 from jcbf.common.errors import InputError
-from jcbf.plot.experiments import plot_agent_trace, plot_metric_bars
-from jcbf.policies import PolicyConfig
+from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
+from jcbf.plot import plot_agent_trace, plot_metric_bars
 from jcbf.rollout.records import load_rollout, validate_record
-from jcbf.train import ppo
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -32,9 +31,9 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SCENARIO = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
                          [[0.0, 0.0]], max_steps=5, perturb=0.1)
 CONFIG = dataclasses.replace(
-    train.TrainConfig(), scenario=None, scenario_file="tiny.json", updates=2,
+    TrainConfig(), scenario=None, scenario_file="tiny.json", updates=2,
     checkpoint_every=2, eval_episodes=0,
-    ppo=ppo.PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2),
+    ppo=PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2),
     policy=PolicyConfig(hidden=16))
 METHOD_KEYS = {"policy", "cbf_params", "seeds", "metrics", "per_episode"}
 
@@ -113,21 +112,21 @@ def test_train_or_load_refuses_another_config(run_dir):
 
 
 def test_load_run_errors(run_dir, tmp_path):
-    with pytest.raises(InputError, match="^--run: .* is not a folder"):
+    with pytest.raises(InputError, match="^run: .* is not a folder"):
         ex.load_run(tmp_path / "missing")
-    with pytest.raises(InputError, match="^--runs-dir: .*not a run folder"):
-        ex.load_run(tmp_path, flag="--runs-dir")
+    with pytest.raises(InputError, match="^runs_dir: .*not a run folder"):
+        ex.load_run(tmp_path, field="runs_dir")
     (tmp_path / "config.json").write_text((run_dir / "config.json").read_text())
     with pytest.raises(InputError, match="no checkpoints/ folder"):
         ex.load_run(tmp_path)
 
 
 def test_resolve_scale():
-    parser = ex.ExperimentParser()
-    ex.add_scale_arguments(parser, default_out="out", grid=True)
-    assert ex.resolve_scale(parser.parse_args([])) == ex.CPU_SCALE
-    assert ex.resolve_scale(parser.parse_args(["--quick"])) == ex.QUICK_SCALE
-    scale = ex.resolve_scale(parser.parse_args(["--quick", "--seeds", "5", "--grid", "3",
+    parser = excli.ExperimentParser()
+    excli.add_scale_arguments(parser, default_out="out", grid=True)
+    assert excli.resolve_scale(parser.parse_args([])) == ex.CPU_SCALE
+    assert excli.resolve_scale(parser.parse_args(["--quick"])) == ex.QUICK_SCALE
+    scale = excli.resolve_scale(parser.parse_args(["--quick", "--seeds", "5", "--grid", "3",
                                                 "4", "--max-steps", "7"]))
     assert scale == dataclasses.replace(ex.QUICK_SCALE, seeds=5, grid=(3, 4), max_steps=7)
     assert ex.CPU_SCALE.seeds == 20 and ex.CPU_SCALE.grid == (10, 10)
@@ -136,24 +135,24 @@ def test_resolve_scale():
                        (["--grid", "2", "0"], "--grid"), (["--max-steps", "0"], "--max-steps"),
                        (["--seed", "-1"], "--seed")):
         with pytest.raises(InputError, match=flag):
-            ex.resolve_scale(parser.parse_args(argv))
+            excli.resolve_scale(parser.parse_args(argv))
     with pytest.raises(InputError, match="invalid int"):
         parser.parse_args(["--seeds", "x"])
     config = ex.train_config("poc", ex.QUICK_SCALE, seed=3)
     assert (config.scenario, config.seed, config.updates) == ("poc", 3, 2)
     assert (config.ppo.num_envs, config.ppo.num_steps, config.eval_episodes) == (4, 8, 0)
-    with pytest.raises(InputError, match="--num-envs/--num-steps"):
+    with pytest.raises(InputError, match=r"^minibatches .* must divide num_envs \* num_steps"):
         ex.train_config("poc", dataclasses.replace(ex.QUICK_SCALE, num_envs=1, num_steps=3))
 
 
 def test_seed_range():
-    assert ex.seed_range(1000, 3) == [1000, 1001, 1002]
+    assert excli.seed_range(1000, 3) == [1000, 1001, 1002]
     with pytest.raises(InputError, match="--test-seeds"):
-        ex.seed_range(0, 0, "--test-first-seed", "--test-seeds")
+        excli.seed_range(0, 0, "--test-first-seed", "--test-seeds")
     with pytest.raises(InputError, match="--test-first-seed"):
-        ex.seed_range(-1, 2, "--test-first-seed", "--test-seeds")
+        excli.seed_range(-1, 2, "--test-first-seed", "--test-seeds")
     with pytest.raises(InputError, match="2\\*\\*32"):
-        ex.seed_range(2**32 - 1, 2)
+        excli.seed_range(2**32 - 1, 2)
 
 
 def _record(t=6, n=3):
@@ -185,7 +184,7 @@ def test_trace_extremes():
     low, _ = ex.trace_extremes(record, 2)
     np.testing.assert_array_equal(low, theta[:, 2].min(axis=0))
     for agent in (-1, 3):
-        with pytest.raises(InputError, match=r"--agent must be an agent index in \[0, 2\]"):
+        with pytest.raises(InputError, match=r"^agent must be an agent index in \[0, 2\]"):
             ex.trace_extremes(record, agent)
 
 

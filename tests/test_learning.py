@@ -13,10 +13,10 @@ import jax
 import numpy as np
 import pytest
 
-from jcbf import evaluate, train
+from jcbf import rollout, train
+from jcbf.config import TrainConfig
 from jcbf.model import env
 from jcbf.scenarios import get_scenario
-from jcbf.train import ppo
 
 pytestmark = pytest.mark.slow
 
@@ -24,16 +24,16 @@ SEEDS = range(20)
 
 
 def _eval(net_params, config, params):
-    _, metrics = evaluate.policy_rollouts(net_params, config.policy, params, SEEDS)
+    _, metrics = rollout.online_episodes(net_params, config.policy, params, SEEDS)
     return {k: float(np.mean(v)) for k, v in jax.device_get(metrics).items()}
 
 
 def test_ppo_learns_poc(tmp_path):
-    config = dataclasses.replace(train.TrainConfig(), updates=60, eval_episodes=0)
+    config = dataclasses.replace(TrainConfig(), updates=60, eval_episodes=0)
     scenario = get_scenario("poc")
     params = env.make_env_params(scenario, config.controller)
-    initial = ppo.init_runner(jax.random.PRNGKey(config.seed), params, config.ppo,
-                              config.policy)
+    initial = train.init_runner(jax.random.PRNGKey(config.seed), params, config.ppo,
+                                config.policy)
     before = _eval(initial.net_params, config, params)
     runner, rows = train.train(config, scenario, tmp_path, progress=False)
     after = _eval(jax.device_get(runner.net_params), config, params)

@@ -2,11 +2,12 @@
 
 * XLA's cost analysis (flops, transcendentals, bytes accessed) and the optimised-HLO
   instruction count of three fixed programs -- one vmapped env step, one exact-solver QP
-  batch, one PPO update at a tiny config (shapes in ``jcbf.bench.GATE_SHAPES``) -- against
-  the committed ``tests/data/perf_baseline.json``, within ``jcbf.bench.GATE_TOLERANCE``
-  (10% relative). With one jax/jaxlib version these figures are identical on every run, so
-  the band never flakes; it lets harmless refactors and small XLA fusion changes through,
-  while an extra solve or forward pass, a float64 leak or a bigger batch moves them more.
+  batch, one PPO update at a tiny config (shapes in ``jcbf.bench.gates.GATE_SHAPES``) --
+  against the committed ``tests/data/perf_baseline.json``, within
+  ``jcbf.bench.gates.GATE_TOLERANCE`` (10% relative). With one jax/jaxlib version these
+  figures are identical on every run, so the band never flakes; it lets harmless
+  refactors and small XLA fusion changes through, while an extra solve or forward pass,
+  a float64 leak or a bigger batch moves them more.
 * Compile counts: a second call of the env rollout, the policy rollout and the train
   update with new values of the same shapes compiles nothing.
 
@@ -25,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from jcbf import bench
+from jcbf.bench import gates
 
 BASELINE_FILE = Path(__file__).parent / "data" / "perf_baseline.json"
 
@@ -33,7 +34,7 @@ BASELINE_FILE = Path(__file__).parent / "data" / "perf_baseline.json"
 @pytest.fixture(scope="module")
 def baseline():
     if not BASELINE_FILE.exists():
-        pytest.fail(f"{BASELINE_FILE} is missing; create it with {bench.REFRESH_COMMAND}")
+        pytest.fail(f"{BASELINE_FILE} is missing; create it with {gates.REFRESH_COMMAND}")
     data = json.loads(BASELINE_FILE.read_text())
     if jax.default_backend() != data["backend"]:
         pytest.skip(f"the baseline is for the {data['backend']} backend, this run is on "
@@ -46,59 +47,59 @@ def baseline():
 
 @pytest.fixture(scope="module")
 def figures(baseline):
-    return bench.gate_figures()
+    return gates.gate_figures()
 
 
 @pytest.fixture(scope="module")
 def checks():
-    return bench.compile_checks()
+    return gates.compile_checks()
 
 
 def test_baseline_covers_the_gated_programs(baseline):
-    assert set(baseline["figures"]) == set(bench.GATE_SHAPES), (
-        f"the baseline's programs differ from jcbf.bench.GATE_SHAPES; refresh it with "
-        f"{bench.REFRESH_COMMAND}")
-    assert baseline["tolerance"] == bench.GATE_TOLERANCE
+    assert set(baseline["figures"]) == set(gates.GATE_SHAPES), (
+        f"the baseline's programs differ from jcbf.bench.gates.GATE_SHAPES; refresh it with "
+        f"{gates.REFRESH_COMMAND}")
+    assert baseline["tolerance"] == gates.GATE_TOLERANCE
 
 
-@pytest.mark.parametrize("program", sorted(bench.GATE_SHAPES))
+@pytest.mark.parametrize("program", sorted(gates.GATE_SHAPES))
 def test_cost_figures_match_baseline(figures, baseline, program):
-    problems = bench.compare_to_baseline(program, figures[program], baseline)
-    assert not problems, bench.gate_failure_message(problems)
+    problems = gates.compare_to_baseline(program, figures[program], baseline)
+    assert not problems, gates.gate_failure_message(problems)
 
 
 def test_cost_figures_are_deterministic(figures):
     """Compiling the same program again gives the same figures exactly (why the gate
     cannot flake); the env step is the cheapest of the three to compile again."""
-    again = bench.gate_figures(programs=("env_step", "qp_batch"))
+    again = gates.gate_figures(programs=("env_step", "qp_batch"))
     for program, values in again.items():
         assert values == figures[program], program
 
 
 def test_compare_names_the_figure_and_the_refresh_command():
-    baseline = {"figures": {"p": {f: 100.0 for f in bench.GATE_FIGURES}}, "tolerance": 0.1,
+    baseline = {"figures": {"p": {f: 100.0 for f in gates.GATE_FIGURES}}, "tolerance": 0.1,
                 "jax_version": jax.__version__, "backend": jax.default_backend()}
-    assert bench.compare_to_baseline("p", {f: 105.0 for f in bench.GATE_FIGURES},
+    assert gates.compare_to_baseline("p", {f: 105.0 for f in gates.GATE_FIGURES},
                                      baseline) == []
-    now = {**{f: 100.0 for f in bench.GATE_FIGURES}, "flops": 120.0}
-    (message,) = bench.compare_to_baseline("p", now, baseline)
+    now = {**{f: 100.0 for f in gates.GATE_FIGURES}, "flops": 120.0}
+    (message,) = gates.compare_to_baseline("p", now, baseline)
     assert "p.flops changed by +20.0% (baseline 100, now 120; tolerance 10%" in message
-    assert "--update-baseline" in bench.gate_failure_message([message])
-    assert bench.compare_to_baseline("q", now, baseline)[0].startswith("q: not in the baseline")
+    assert "--update-baseline" in gates.gate_failure_message([message])
+    assert gates.compare_to_baseline("q", now, baseline)[0].startswith("q: not in the baseline")
 
 
 def test_compile_counter_sees_compilations():
-    with bench.count_compiles() as counted:
+    with gates.count_compiles() as counted:
         jax.jit(lambda x: x * 3 + 1)(jnp.ones(7))
     assert counted["count"] >= 1
-    with bench.count_compiles() as counted:
+    with gates.count_compiles() as counted:
         pass
     assert counted["count"] == 0
 
 
 @pytest.mark.parametrize("name", ["env_rollout", "policy_rollout", "train_update"])
 def test_second_call_does_not_recompile(checks, name):
-    problems = bench.compile_check_problems({name: checks[name]})
+    problems = gates.compile_check_problems({name: checks[name]})
     assert not problems, "\n".join(problems)
 
 

@@ -1,7 +1,9 @@
-"""Tests of jcbf.plot: figures are written, readable, and the CLI reports bad input."""
+"""Tests of jcbf.plot and jcbf.cli.plot: figures are written, readable, and the CLI
+reports bad input."""
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import subprocess
@@ -12,8 +14,11 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
+import jcbf.plot
 from jcbf import scenarios
-from jcbf.plot import main, plot_rollout, plot_scenario
+from jcbf.cli.plot import main
+from jcbf.plot import plot_learning_curve, plot_rollout, plot_scenario
+from jcbf.plot.style import DPI
 from jcbf.rollout.records import save_rollout, validate_record
 from jcbf.scenarios import Scenario
 
@@ -98,6 +103,12 @@ def test_plot_rollout_writes_png(tmp_path):
     assert_png(out)
 
 
+def test_plot_rollout_size_and_dpi(tmp_path):
+    # 13 x 7 inches at the shared DPI, not cropped (no bbox_inches="tight").
+    img = mpimg.imread(plot_rollout(make_record(), tmp_path / "fig.png"))
+    assert img.shape[:2] == (7 * DPI, 13 * DPI)
+
+
 @pytest.mark.parametrize(("n", "m", "t"), [(1, 0, 5), (12, 1, 3), (2, 0, 0)])
 def test_plot_rollout_edge_sizes(tmp_path, n, m, t):
     # One agent and no obstacles, more agents than the qualitative palette, zero steps.
@@ -135,6 +146,40 @@ def test_plot_scenario_without_obstacles(tmp_path):
         obstacle_radii=np.zeros(0),
     )
     assert_png(plot_scenario(scenario, tmp_path / "layout.png"))
+
+
+def test_plot_learning_curve_with_gaps(tmp_path):
+    # Rows as metrics.csv gives them (strings), an update without episodes as blanks.
+    rows = [{"env_steps": str(100 * i), "episode_length": str(50 + i),
+             "episode_return": str(0.5 * i), "episode_success": str(i / 10), "spl": "0.3",
+             "infeasible_rate": "0.1", "collision_rate": "0"} for i in range(10)]
+    rows[4] = {"env_steps": "400"}
+    out = plot_learning_curve(rows, tmp_path / "curve.png", title="run")
+    assert_png(out)
+    assert mpimg.imread(out).shape[:2] == (7 * DPI, 7 * DPI)
+
+
+def test_package_namespace():
+    names = {"plot_rollout", "plot_scenario", "plot_learning_curve", "plot_sweep_heatmap",
+             "plot_metric_bars", "plot_agent_trace"}
+    assert set(jcbf.plot.__all__) == names
+    assert all(callable(getattr(jcbf.plot, name)) for name in names)
+    assert not hasattr(jcbf.plot, "main")  # the CLI is jcbf.cli.plot
+
+
+def test_library_modules_do_not_import_the_cli():
+    # Only jcbf.cli knows flags and exit codes; the package shim __main__ may call it.
+    for path in sorted(Path(jcbf.plot.__file__).parent.glob("*.py")):
+        if path.name == "__main__.py":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):  # `from jcbf import cli` included
+                modules = [node.module or ""] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                modules = [alias.name for alias in node.names]
+            else:
+                continue
+            assert not any(m == "jcbf.cli" or m.startswith("jcbf.cli.") for m in modules), path
 
 
 def test_main_in_process_input_errors(tmp_path, capsys):

@@ -21,8 +21,7 @@ from hypothesis import strategies as st
 
 from jcbf import policies as policy
 from jcbf import rollout
-from jcbf.config import ETA_RANGE, ZETA_RANGE
-from jcbf.policies import PolicyConfig
+from jcbf.config import ETA_RANGE, ZETA_RANGE, PolicyConfig
 
 SCENARIO = make_scenario(
     starts=[[-1.0, -1.0], [1.0, -1.2], [0.0, 1.5]],

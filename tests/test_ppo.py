@@ -8,16 +8,15 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf.config import ControllerConfig
+from jcbf import train
+from jcbf.config import ControllerConfig, PolicyConfig, PPOConfig
 from jcbf.model import env
-from jcbf.policies import PolicyConfig
-from jcbf.train import ppo
 
 # A small two-agent swap past one obstacle; 5-step episodes, so the 8-step rollouts below
 # cross episode boundaries and exercise the auto-reset.
 SCENARIO = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
                          [[0.0, 0.0]], max_steps=5, perturb=0.1)
-PPO_CONFIG = ppo.PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2)
+PPO_CONFIG = PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2)
 POLICY_CONFIG = PolicyConfig(hidden=16)
 ENV_PARAMS = env.make_env_params(SCENARIO, ControllerConfig(collision_penalty=5.0))
 
@@ -41,12 +40,12 @@ def test_gae_hand_computed():
     rewards = jnp.array([1.0, 2.0, 3.0])
     values = jnp.array([0.5, 0.6, 0.7])
     last = jnp.array(0.8)
-    adv, ret = ppo.compute_gae(rewards, values, jnp.zeros(3, bool), last, 0.9, 0.8)
+    adv, ret = train.compute_gae(rewards, values, jnp.zeros(3, bool), last, 0.9, 0.8)
     # delta_2 = 3 + .9 * .8 - .7; A_1 = delta_1 + .72 A_2; A_0 = delta_0 + .72 A_1
     np.testing.assert_allclose(adv, [4.067168, 4.2044, 3.02], rtol=1e-6)
     np.testing.assert_allclose(ret, np.asarray(adv) + np.asarray(values), rtol=1e-6)
     # A terminal after step 1 cuts both the bootstrap and the trace.
-    adv, _ = ppo.compute_gae(rewards, values, jnp.array([False, True, False]), last, 0.9, 0.8)
+    adv, _ = train.compute_gae(rewards, values, jnp.array([False, True, False]), last, 0.9, 0.8)
     np.testing.assert_allclose(adv, [1.04 + 0.72 * 1.4, 1.4, 3.02], rtol=1e-6)
 
 
@@ -58,7 +57,7 @@ def test_gae_matches_reference_loop_over_batched_axes(lam):
     values = rng.normal(size=shape).astype(np.float32)
     terminals = rng.random(shape) < 0.2
     last = rng.normal(size=shape[1:]).astype(np.float32)
-    adv, _ = ppo.compute_gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(terminals),
+    adv, _ = train.compute_gae(jnp.asarray(rewards), jnp.asarray(values), jnp.asarray(terminals),
                              jnp.asarray(last), 0.97, lam)
     np.testing.assert_allclose(adv, naive_gae(rewards, values, terminals, last, 0.97, lam),
                                rtol=1e-5, atol=1e-5)
@@ -70,7 +69,7 @@ def test_gae_lambda_one_is_discounted_return_minus_value():
     gamma, last = 0.9, 1.5
     returns = [sum(gamma ** (k - t) * rewards[k] for k in range(t, 4)) + gamma ** (4 - t) * last
                for t in range(4)]
-    adv, ret = ppo.compute_gae(jnp.asarray(rewards), jnp.asarray(values), jnp.zeros(4, bool),
+    adv, ret = train.compute_gae(jnp.asarray(rewards), jnp.asarray(values), jnp.zeros(4, bool),
                                jnp.asarray(last), gamma, 1.0)
     np.testing.assert_allclose(ret, returns, rtol=1e-5)
 
@@ -80,18 +79,18 @@ def test_clipped_policy_loss_pieces():
     mask = jnp.array([True, True, True, False])
     old = jnp.zeros(4)
     # ratio 1: the loss is -mean(A) over the mask; no KL, nothing clipped.
-    loss, kl, clip_frac = ppo.clipped_policy_loss(old, old, adv, mask, 0.2)
+    loss, kl, clip_frac = train.clipped_policy_loss(old, old, adv, mask, 0.2)
     assert float(loss) == pytest.approx(-(1 - 1 + 2) / 3)
     assert float(kl) == 0.0 and float(clip_frac) == 0.0
     # ratio 1.5 on positive advantages is clipped to 1.2, on negative ones it is not.
     new = jnp.log(jnp.full(4, 1.5))
-    loss, kl, clip_frac = ppo.clipped_policy_loss(new, old, adv, mask, 0.2)
+    loss, kl, clip_frac = train.clipped_policy_loss(new, old, adv, mask, 0.2)
     expected = -(1.2 * 1.0 + 1.5 * -1.0 + 1.2 * 2.0) / 3
     assert float(loss) == pytest.approx(expected, rel=1e-6)
     assert float(kl) == pytest.approx(0.5 - np.log(1.5), rel=1e-5)
     assert float(clip_frac) == 1.0
     # Gradients: zero where the clip is active (A > 0, r > 1 + eps), -A r / n elsewhere.
-    grad = jax.grad(lambda lp: ppo.clipped_policy_loss(lp, old, adv, mask, 0.2)[0])(new)
+    grad = jax.grad(lambda lp: train.clipped_policy_loss(lp, old, adv, mask, 0.2)[0])(new)
     np.testing.assert_allclose(grad, [0.0, 1.5 / 3, 0.0, 0.0], atol=1e-7)
 
 
@@ -102,23 +101,23 @@ def test_clipped_value_loss_hand_computed():
     mask = jnp.array([True, True, False])
     # Entry 0: unclipped (0.5-1)^2 = .25, clipped V 0.2 -> (0.2-1)^2 = .64 -> .64.
     # Entry 1: unclipped 1.21, clipped 0.1 -> 1.21. Entry 2 is masked out.
-    loss = ppo.clipped_value_loss(value, old, returns, mask, 0.2)
+    loss = train.clipped_value_loss(value, old, returns, mask, 0.2)
     assert float(loss) == pytest.approx(0.5 * (0.64 + 1.21) / 2, rel=1e-6)
 
 
 def test_normalize_advantages_ignores_masked_entries():
     adv = jnp.array([1.0, 3.0, 1000.0])
     mask = jnp.array([True, True, False])
-    out = ppo.normalize_advantages(adv, mask)
+    out = train.normalize_advantages(adv, mask)
     np.testing.assert_allclose(out[:2], [-1.0, 1.0], rtol=1e-6)
 
 
 @pytest.fixture(scope="module")
 def runner():
-    return ppo.init_runner(jax.random.PRNGKey(3), ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
+    return train.init_runner(jax.random.PRNGKey(3), ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
 
 
-_jit_rollout = jax.jit(ppo._rollout, static_argnames=("ppo_config", "policy_config"))
+_jit_rollout = jax.jit(train.collect, static_argnames=("ppo_config", "policy_config"))
 
 
 def test_rollout_auto_resets_finished_episodes(runner):
@@ -153,7 +152,7 @@ def test_loss_ignores_inactive_agent_steps(runner):
     dirty = clean.replace(z=clean.z.at[:, 1].set(7.0),
                           log_prob=clean.log_prob.at[:, 1].set(-50.0),
                           value=clean.value.at[:, 1].set(99.0))
-    grad = jax.grad(lambda p, b: ppo.ppo_loss(p, b, adv, ret, ENV_PARAMS, PPO_CONFIG,
+    grad = jax.grad(lambda p, b: train.ppo_loss(p, b, adv, ret, ENV_PARAMS, PPO_CONFIG,
                                                POLICY_CONFIG)[0])
     g_clean, g_dirty = grad(runner.net_params, clean), grad(runner.net_params, dirty)
     for a, b in zip(jax.tree.leaves(g_clean), jax.tree.leaves(g_dirty), strict=True):
@@ -169,7 +168,7 @@ def test_update_traces_once_and_keeps_its_types(runner):
 
     def counted(r, p):
         traces.append(1)
-        return ppo.update(r, p, PPO_CONFIG, POLICY_CONFIG)
+        return train.update(r, p, PPO_CONFIG, POLICY_CONFIG)
 
     step = jax.jit(counted)
     state = runner
@@ -190,18 +189,18 @@ def test_update_traces_once_and_keeps_its_types(runner):
 
 
 def test_compile_update_caches_executables(runner):
-    sharded = ppo.shard_runner(runner, ppo.env_mesh())
-    first, _ = ppo.compile_update(sharded, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
-    again, seconds = ppo.compile_update(sharded, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
+    sharded = train.shard_runner(runner, train.env_mesh())
+    first, _ = train.compile_update(sharded, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
+    again, seconds = train.compile_update(sharded, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
     assert again is first and seconds == 0.0
 
 
 def test_config_validation_names_the_field():
     with pytest.raises(ValueError, match="num_envs"):
-        ppo.PPOConfig(num_envs=0)
+        PPOConfig(num_envs=0)
     with pytest.raises(ValueError, match="minibatches"):
-        ppo.PPOConfig(num_envs=3, num_steps=3, minibatches=2)
+        PPOConfig(num_envs=3, num_steps=3, minibatches=2)
     with pytest.raises(ValueError, match="gamma"):
-        ppo.PPOConfig(gamma=1.5)
+        PPOConfig(gamma=1.5)
     with pytest.raises(ValueError, match="clip_eps"):
-        ppo.PPOConfig(clip_eps=float("nan"))
+        PPOConfig(clip_eps=float("nan"))

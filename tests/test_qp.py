@@ -1,6 +1,6 @@
 """The QP interface and the reference solver (jaxopt BoxOSQP) against independent truth.
 
-Truth comes from Clarabel in float64 (tests/reference_qp.py), from the KKT conditions,
+Truth comes from Clarabel in float64 (jcbf.bench.clarabel_qp), from the KKT conditions,
 and from finite differences. The exact solver has its own file (test_qp_exact.py).
 """
 
@@ -10,10 +10,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import reference_qp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from jcbf.bench import clarabel_qp, instances
 from jcbf.config import SolverConfig
 from jcbf.model import cbf, qp
 from jcbf.model.qp import kkt
@@ -30,14 +30,14 @@ def batched_osqp():
 
 @pytest.fixture(scope="module")
 def audit(batched_osqp):
-    probs = reference_qp.random_problems(np.random.default_rng(7), NUM_AUDIT)
+    probs = instances.random_problems(np.random.default_rng(7), NUM_AUDIT)
     x, lam, status = jax.device_get(
         batched_osqp(*(jnp.asarray(probs[k]) for k in ("q", "a", "b", "mask"))))
     rows = []
     for i in range(NUM_AUDIT):
         args = [probs[k][i].astype(np.float64) for k in ("q", "a", "b", "mask")]
-        margin = reference_qp.feasibility_margin(args[1], args[2], args[3])
-        x_ref, _ = reference_qp.reference_solve(*args) if margin > 0 else (None, False)
+        margin = clarabel_qp.feasibility_margin(args[1], args[2], args[3])
+        x_ref, _ = clarabel_qp.reference_solve(*args) if margin > 0 else (None, False)
         rows.append((args, margin, x_ref))
     return probs, x, lam, status, rows
 
@@ -171,7 +171,7 @@ def test_gradients_match_finite_differences(case):
 def test_masked_rows_are_ignored(seed):
     """Garbage in masked-out rows never changes the solution (decentralisation relies on
     it), and the solution carries no multiplier on them."""
-    probs = reference_qp.random_problems(np.random.default_rng(seed), 1, degenerate=0.0)
+    probs = instances.random_problems(np.random.default_rng(seed), 1, degenerate=0.0)
     q, a, b, mask = (jnp.asarray(probs[k][0]) for k in ("q", "a", "b", "mask"))
     rng = np.random.default_rng(seed + 1)
     junk_a = jnp.where(mask[:, None], a, jnp.asarray(rng.normal(0, 10, a.shape), a.dtype))
@@ -197,12 +197,12 @@ def test_osqp_solve_compiles_once():
 
 
 @settings(max_examples=25, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.sampled_from(reference_qp.KINDS))
+@given(st.integers(0, 2**31 - 1), st.sampled_from(instances.KINDS))
 def test_kkt_conditions_on_random_instances(seed, kind):
     """Whenever BoxOSQP reports SOLVED, (x, lam) satisfy the KKT conditions of the QP."""
     rng = np.random.default_rng(seed)
     degenerate = 0.0 if kind in ("realistic", "crowded") else 1.0
-    probs = reference_qp.random_problems(rng, 1, degenerate=degenerate)
+    probs = instances.random_problems(rng, 1, degenerate=degenerate)
     q, a, b, mask = (probs[k][0] for k in ("q", "a", "b", "mask"))
     x, lam, status = jax.device_get(_solve_one(q, a, b, mask))
     if int(status) != qp.SOLVED:

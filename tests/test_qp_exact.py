@@ -15,9 +15,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from reference_qp import KINDS, feasibility_margin, random_problems, reference_solve
 
-from jcbf import bench
+from jcbf.bench.clarabel_qp import feasibility_margin, reference_solve
+from jcbf.bench.instances import KINDS, random_problems
+from jcbf.cli import bench
 from jcbf.config import SolverConfig
 from jcbf.model import cbf, qp
 from jcbf.model.qp import exact
@@ -140,7 +141,7 @@ def test_u_matches_osqp():
 # --- KKT conditions on random states --------------------------------------------------
 
 def _zero_tiny_rows(a):
-    """u-parts whose float32 squared norm underflows read as zero (see reference_qp)."""
+    """u-parts whose float32 squared norm underflows read as zero (see jcbf.bench.clarabel_qp)."""
     with np.errstate(under="ignore"):
         norm_sq = np.sum(a[..., :2].astype(np.float32) ** 2, axis=-1)
     zero_u = (norm_sq < np.finfo(np.float32).tiny)[..., None] & (np.arange(a.shape[-1]) < 2)

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from conftest import make_params, make_scenario
 
-from jcbf import rollout
+from jcbf import policies, rollout
+from jcbf.cli import rollout as rollout_cli
 from jcbf.common.errors import InputError
 from jcbf.model import env, qp
 from jcbf.rollout import metrics, records
@@ -50,7 +51,7 @@ def params():
 @pytest.fixture(scope="module")
 def trajectory(params):
     traj = rollout.compiled_rollout(jax.random.PRNGKey(0), params,
-                                    rollout.FixedCBF(jnp.asarray(THETA)), NUM_STEPS)
+                                    policies.FixedCBF(jnp.asarray(THETA)), NUM_STEPS)
     return jax.block_until_ready(traj)
 
 
@@ -182,7 +183,7 @@ def test_fixed_cbf_rollouts_match_single_rollouts(params):
     assert not np.allclose(batch.positions[0, 0, 0], batch.positions[0, 1, 0])  # seeds differ
     for p in range(2):
         for s in range(2):
-            single = rollout.compiled_rollout(keys[s], params, rollout.FixedCBF(thetas[p]),
+            single = rollout.compiled_rollout(keys[s], params, policies.FixedCBF(thetas[p]),
                                               NUM_STEPS)
             single_metrics = rollout.trajectory_metrics(single, params)
             assert int(batch.length[p, s]) == int(single.length)
@@ -258,7 +259,7 @@ def test_cli_writes_record_and_prints_metrics(cli_run):
 def resolve_from_record(rec, t, i):
     """Agent i's QP at step t rebuilt from the record alone (DESIGN 1 and 4, NumPy), and
     solved by the independent reference solver (Clarabel). Returns (x or None, feasible)."""
-    from reference_qp import reference_solve
+    from jcbf.bench.clarabel_qp import reference_solve
 
     p = rec["positions"][t]
     v = rec["controls"][t - 1] if t > 0 else np.zeros_like(p)  # v(t) = u(t - 1), v(0) = 0
@@ -397,7 +398,7 @@ ZETA_LO, ZETA_HI, ETA_LO, ETA_HI = 0.1, 10.0, 1.0, 2.0
 @jax.jit
 def _random_draws(key, state, ts):
     """RandomCBF parameters [len(ts), N, 4] at steps ts (period 10)."""
-    policy = rollout.RandomCBF(key)
+    policy = policies.RandomCBF(key)
     return jax.vmap(lambda t: policy(None, state.replace(t=t)))(ts)
 
 
@@ -438,21 +439,21 @@ def test_random_cbf_held_for_a_period_and_redrawn(policy_state):
                                      jnp.arange(40)))
     assert np.all(other != draws)
     # The per-step key is ignored.
-    policy = rollout.RandomCBF(key)
+    policy = policies.RandomCBF(key)
     np.testing.assert_array_equal(policy(jax.random.PRNGKey(5), policy_state),
                                   policy(jax.random.PRNGKey(6), policy_state))
 
 
 def test_random_cbf_period_is_a_static_field(policy_state):
     key = rollout.random_policy_keys([0])[0]
-    policy = rollout.RandomCBF(key, period=3)
+    policy = policies.RandomCBF(key, period=3)
     assert jax.tree.leaves(policy) == [key]  # period is not a pytree leaf
     at = lambda t: np.asarray(policy(None, policy_state.replace(t=jnp.int32(t))))
     np.testing.assert_array_equal(at(0), at(2))
     assert np.all(at(2) != at(3))
     np.testing.assert_array_equal(at(3), at(5))
     # Period 10 at step 3 is period 3's step 0: the same fold_in(key, 0) draw.
-    np.testing.assert_array_equal(at(0), rollout.RandomCBF(key)(None, policy_state))
+    np.testing.assert_array_equal(at(0), policies.RandomCBF(key)(None, policy_state))
 
 
 def test_random_policy_keys_differ_from_the_episode_keys():
@@ -475,7 +476,7 @@ def test_random_cbf_rollouts_match_single_rollouts(params):
                                                                 num_steps=NUM_STEPS)
     assert batch.positions.shape[:2] == (2, NUM_STEPS + 1)
     for s in range(2):
-        policy = rollout.RandomCBF(policy_keys[s])
+        policy = policies.RandomCBF(policy_keys[s])
         single = rollout.compiled_rollout(keys[s], params, policy, NUM_STEPS)
         t = int(single.length)
         assert int(batch.length[s]) == t
@@ -494,7 +495,7 @@ def test_random_cbf_rollouts_match_single_rollouts(params):
 
 def test_cli_random_policy(tmp_path, tiny_file, capsys):
     out = tmp_path / "r.npz"
-    code = rollout.main(["--scenario-file", str(tiny_file), "--policy", "random", "--seed",
+    code = rollout_cli.main(["--scenario-file", str(tiny_file), "--policy", "random", "--seed",
                          "3", "--max-steps", "25", "--out", str(out)])
     captured = capsys.readouterr()
     assert code == 0, captured.err
@@ -512,7 +513,7 @@ def test_cli_random_policy(tmp_path, tiny_file, capsys):
                                                                             *theta.shape[1:])))
     assert np.all(theta[10] != theta[0]) and np.all(theta[20] != theta[10])
     # The draws of the documented policy key of seed 3.
-    policy = rollout.RandomCBF(rollout.random_policy_keys([3])[0])
+    policy = policies.RandomCBF(rollout.random_policy_keys([3])[0])
     state = env.EnvState(positions=jnp.zeros((2, 2)), velocities=jnp.zeros((2, 2)),
                          goals=jnp.zeros((2, 2)), starts=jnp.zeros((2, 2)),
                          obstacles=jnp.zeros((1, 2)), reached=jnp.zeros(2, bool),
@@ -529,7 +530,7 @@ def test_cli_random_policy(tmp_path, tiny_file, capsys):
 ])
 def test_cli_policy_flags_refused(tmp_path, tiny_file, argv, flag, capsys):
     out = tmp_path / "r.npz"
-    code = rollout.main(["--scenario-file", str(tiny_file), "--max-steps", "2", "--out",
+    code = rollout_cli.main(["--scenario-file", str(tiny_file), "--max-steps", "2", "--out",
                          str(out), *argv])
     captured = capsys.readouterr()
     assert code == 2

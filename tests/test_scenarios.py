@@ -15,16 +15,14 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from jcbf.cli.common import cli_main
+from jcbf.cli.common import add_scenario_arguments, cli_main, scenario_from_args
 from jcbf.common.errors import InputError
 from jcbf.scenarios import (
     NAMED_SCENARIOS,
     Scenario,
     ScenarioError,
-    add_scenario_arguments,
     get_scenario,
     load_scenario_file,
-    scenario_from_args,
     scenario_to_json,
     validate_scenario,
     write_scenario_file,

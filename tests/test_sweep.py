@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import rollout, sweep
+from jcbf import policies, rollout, sweep
+from jcbf.cli import sweep as sweep_cli
 from jcbf.common.errors import InputError
+from jcbf.common.validate import seed_range
 from jcbf.config import ControllerConfig
-from jcbf.plot.sweep import plot_sweep_heatmap
+from jcbf.plot import plot_sweep_heatmap
 from jcbf.rollout import records
 from jcbf.scenarios import write_scenario_file
 
@@ -87,36 +89,39 @@ def test_grid_axes_match_grid():
 def test_size_one_axis_needs_lo_equal_hi():
     grid = sweep.parameter_grid((2.0, 2.0), (1.0, 2.0), 1, 3)
     np.testing.assert_allclose(grid, [[2, 2, 1, 1], [2, 2, 1.5, 1.5], [2, 2, 2, 2]])
-    with pytest.raises(InputError, match="--zeta-range"):
+    with pytest.raises(InputError, match="^zeta_range "):
         sweep.parameter_grid((0.1, 10.0), (1.0, 2.0), 1, 3)
-    with pytest.raises(InputError, match="--eta-range"):
+    with pytest.raises(InputError, match="^eta_range "):
         sweep.parameter_grid((0.1, 10.0), (1.5, 1.5), 2, 2)
 
 
-@pytest.mark.parametrize("kwargs, flag", [
-    (dict(zeta_range=(0.0, 1.0)), "--zeta-range"),
-    (dict(zeta_range=(-1.0, 1.0)), "--zeta-range"),
-    (dict(zeta_range=(2.0, 1.0)), "--zeta-range"),
-    (dict(zeta_range=(float("nan"), 1.0)), "--zeta-range"),
-    (dict(zeta_range=(0.1, float("inf"))), "--zeta-range"),
-    (dict(eta_range=(0.9, 2.0)), "--eta-range"),
-    (dict(eta_range=(1.0, float("nan"))), "--eta-range"),
-    (dict(num_zeta=0), "--grid"),
-    (dict(num_eta=-2), "--grid"),
-    (dict(num_eta=2.5), "--grid"),
+# The library names the field at fault; the CLI renames it to the flag (tests below).
+@pytest.mark.parametrize("kwargs, field", [
+    (dict(zeta_range=(0.0, 1.0)), "zeta_range"),
+    (dict(zeta_range=(-1.0, 1.0)), "zeta_range"),
+    (dict(zeta_range=(2.0, 1.0)), "zeta_range"),
+    (dict(zeta_range=(float("nan"), 1.0)), "zeta_range"),
+    (dict(zeta_range=(0.1, float("inf"))), "zeta_range"),
+    (dict(eta_range=(0.9, 2.0)), "eta_range"),
+    (dict(eta_range=(1.0, float("nan"))), "eta_range"),
+    (dict(num_zeta=0), "num_zeta"),
+    (dict(num_eta=-2), "num_eta"),
+    (dict(num_eta=2.5), "num_eta"),
 ])
-def test_bad_grid_refused(kwargs, flag):
-    with pytest.raises(InputError, match=flag):
+def test_bad_grid_refused(kwargs, field):
+    with pytest.raises(InputError, match=f"^{field} ") as info:
         sweep.parameter_grid(**kwargs)
+    assert info.value.field == field
 
 
 def test_check_seeds():
-    assert sweep.check_seeds(5, 3) == [5, 6, 7]
-    assert sweep.check_seeds(2**32 - 1, 1) == [2**32 - 1]
-    for first, n, flag in ((0, 0, "--seeds"), (-1, 2, "--first-seed"),
-                           (2**32, 1, "--first-seed"), (2**32 - 1, 2, "--first-seed")):
-        with pytest.raises(InputError, match=flag):
-            sweep.check_seeds(first, n)
+    assert seed_range(5, 3) == [5, 6, 7]
+    assert seed_range(2**32 - 1, 1) == [2**32 - 1]
+    for first, n, field in ((0, 0, "num_seeds"), (-1, 2, "first_seed"),
+                            (2**32, 1, "first_seed"), (2**32 - 1, 2, "first_seed")):
+        with pytest.raises(InputError, match=f"^{field} ") as info:
+            seed_range(first, n)
+        assert info.value.field == field
 
 
 # ---------------------------------------------------------------------------------------
@@ -150,7 +155,7 @@ def test_sweep_equals_single_rollouts(result):
     for p, theta in enumerate(GRID):
         for s, seed in enumerate(SEEDS):
             single = rollout.compiled_rollout(jax.random.PRNGKey(seed), result.params,
-                                              rollout.FixedCBF(jnp.asarray(theta, jnp.float32)),
+                                              policies.FixedCBF(jnp.asarray(theta, jnp.float32)),
                                               NUM_STEPS)
             single_metrics = _metrics_jit(single, result.params)
             assert set(single_metrics) == set(result.metrics)
@@ -341,7 +346,7 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, scenario_file, capsys, ca
     for i, j in zip(flags[:-1], flags[1:], strict=True):
         args[override[i]] = override[i + 1:j]
     argv = [x for k, v in args.items() for x in (k, *v)]
-    assert sweep.main(argv) == 2
+    assert sweep_cli.main(argv) == 2
     captured = capsys.readouterr()
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1, captured.err

@@ -16,11 +16,13 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import evaluate, train
-from jcbf.policies import PolicyConfig
+from jcbf import train
+from jcbf.cli import evaluate as evaluate_cli
+from jcbf.cli import train as train_cli
+from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
 from jcbf.rollout.records import load_rollout, validate_record
 from jcbf.scenarios import write_scenario_file
-from jcbf.train import checkpoint, ppo
+from jcbf.train import checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -28,9 +30,9 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIO = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
                          [[0.0, 0.0]], max_steps=5, perturb=0.1)
 CONFIG = dataclasses.replace(
-    train.TrainConfig(), scenario=None, scenario_file="tiny.json", updates=4,
+    TrainConfig(), scenario=None, scenario_file="tiny.json", updates=4,
     checkpoint_every=2, eval_episodes=0,
-    ppo=ppo.PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2),
+    ppo=PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2),
     policy=PolicyConfig(hidden=16))
 TIMING_COLUMNS = {"update_s", "env_steps_per_s"}
 
@@ -133,7 +135,7 @@ TINY_FLAGS = ["--num-envs", "4", "--num-steps", "8", "--no-progress"]
 
 def test_train_then_evaluate_cli(scenario_file, tmp_path, capsys):
     run_dir = tmp_path / "run"
-    code = train.main(["--scenario-file", str(scenario_file), "--out", str(run_dir),
+    code = train_cli.main(["--scenario-file", str(scenario_file), "--out", str(run_dir),
                        "--updates", "2", "--eval-episodes", "2", *TINY_FLAGS])
     assert code == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -148,16 +150,16 @@ def test_train_then_evaluate_cli(scenario_file, tmp_path, capsys):
     assert len(_rows(run_dir)) == 2
 
     # Resume to extend the run; a changed setting is refused.
-    assert train.main(["--out", str(run_dir), "--resume", "--updates", "3",
+    assert train_cli.main(["--out", str(run_dir), "--resume", "--updates", "3",
                        "--no-progress"]) == 0
     assert len(_rows(run_dir)) == 3
     capsys.readouterr()
-    assert train.main(["--out", str(run_dir), "--resume", "--updates", "4",
+    assert train_cli.main(["--out", str(run_dir), "--resume", "--updates", "4",
                        "--num-envs", "8", "--no-progress"]) == 2
     assert "num_envs" in capsys.readouterr().err
 
     out_dir = tmp_path / "eval"
-    code = evaluate.main(["--checkpoint", str(run_dir), "--scenario-file", str(scenario_file),
+    code = evaluate_cli.main(["--checkpoint", str(run_dir), "--scenario-file", str(scenario_file),
                           "--episodes", "3", "--first-seed", "5", "--out", str(out_dir)])
     assert code == 0
     result = json.loads((out_dir / "eval.json").read_text())
@@ -189,7 +191,7 @@ def test_train_cli_rejects_bad_input(argv, message, tmp_path, capsys):
     base = ["--out", str(tmp_path / "run"), "--no-progress"]
     if "--scenario" not in argv and "--resume" not in argv:
         base += ["--scenario", "poc"]
-    assert train.main(base + argv) == 2
+    assert train_cli.main(base + argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err and "Traceback" not in err
     assert len(err.splitlines()) == 1
@@ -205,7 +207,7 @@ def test_evaluate_cli_rejects_bad_input(argv, message, tmp_path, capsys):
     for flag, value in zip(argv[::2], argv[1::2], strict=True):
         base[flag] = value
     args = [x for kv in base.items() for x in kv] + ["--scenario", "poc"]
-    assert evaluate.main(args) == 2
+    assert evaluate_cli.main(args) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err
 
@@ -217,32 +219,32 @@ TWO_DEVICES = textwrap.dedent("""
     import dataclasses, jax, numpy as np
     from conftest import make_scenario
     from jcbf import train
+    from jcbf.cli import train as train_cli
     from jcbf.model import env
-    from jcbf.train import ppo
-    from jcbf.policies import PolicyConfig
+    from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
     assert len(jax.devices()) == 2, jax.devices()
     scen = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
                          [[0.0, 0.0]], max_steps=5, perturb=0.1)
-    cfg = dataclasses.replace(train.TrainConfig(), updates=2, eval_episodes=0,
-        ppo=ppo.PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2),
+    cfg = dataclasses.replace(TrainConfig(), updates=2, eval_episodes=0,
+        ppo=PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2),
         policy=PolicyConfig(hidden=16))
     params = env.make_env_params(scen, cfg.controller)
     results = []
     for devices in (jax.devices(), jax.devices()[:1]):
-        mesh = ppo.env_mesh(devices)
+        mesh = train.env_mesh(devices)
         runner = train.build_runner(cfg, params, mesh)
         if len(devices) == 2:
             shards = runner.env_state.positions.addressable_shards
             assert sorted(s.device.id for s in shards) == [0, 1]
             assert shards[0].data.shape[0] == 2
         for _ in range(cfg.updates):
-            runner, metrics = ppo.compiled_update(runner, params, cfg.ppo, cfg.policy)
+            runner, metrics = train.compiled_update(runner, params, cfg.ppo, cfg.policy)
         results.append([np.asarray(x) for x in jax.tree.leaves(runner.net_params)])
     err = max(float(np.max(np.abs(a - b))) for a, b in zip(*results))
     print("max_param_diff", err)
     assert err < 1e-4, err
     # 3 environments cannot be split over 2 devices: a one-line input error, exit 2.
-    assert train.main(["--scenario", "poc", "--out", "/tmp/never", "--num-envs", "3",
+    assert train_cli.main(["--scenario", "poc", "--out", "/tmp/never", "--num-envs", "3",
                        "--num-steps", "4", "--no-progress"]) == 2
 """)
 

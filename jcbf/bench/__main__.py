@@ -1,7 +1,7 @@
-"""`python -m jcbf.bench`."""
+"""`python -m jcbf.bench` (see :mod:`jcbf.cli.bench`)."""
 
 import sys
 
-from jcbf.bench import main
+from jcbf.cli.bench import main
 
 sys.exit(main())

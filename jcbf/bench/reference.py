@@ -29,21 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def _import_solver():
-    try:
-        import clarabel
-        import scipy.sparse as sp
-    except ImportError as err:  # dev extra
-        raise ImportError("the reference loop needs clarabel and scipy: "
-                          "pip install -e '.[dev]'") from err
-    return clarabel, sp
-
-
-def _settings(clarabel):
-    s = clarabel.DefaultSettings()
-    s.verbose = False
-    return s
+from jcbf.bench.clarabel_qp import require_clarabel, settings
 
 
 def agent_qp_matrices(i, positions, velocities, goals, agent_radii, obstacles,
@@ -80,10 +66,10 @@ def agent_qp_matrices(i, positions, velocities, goals, agent_radii, obstacles,
 
 def solve_qp(q, a, b):
     """Clarabel on ``min 0.5 x^T diag(q) x s.t. a x <= b``: (u [2], solved)."""
-    clarabel, sp = _import_solver()
+    clarabel, sp = require_clarabel("the reference loop")
     solver = clarabel.DefaultSolver(sp.csc_matrix(np.diag(q)), np.zeros(3), sp.csc_matrix(a),
                                     b, [clarabel.NonnegativeConeT(a.shape[0])],
-                                    _settings(clarabel))
+                                    settings(clarabel))
     sol = solver.solve()
     status = str(sol.status)
     if status not in ("Solved", "AlmostSolved"):

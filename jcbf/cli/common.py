@@ -14,9 +14,12 @@ EXIT_INPUT_ERROR = 2
 
 
 def flag_of(field: str, flags: Mapping[str, str] | None = None) -> str:
-    """The flag that sets library field `field`: ``flags[field]``, else ``--field-name``."""
+    """The flag that sets library field `field`: ``flags[field]``, else ``--field-name``
+    (a name that already is a flag, ``--x``, stays as it is)."""
     if flags and field in flags:
         return flags[field]
+    if field.startswith("-"):
+        return field
     return "--" + field.replace("_", "-")
 
 

@@ -1,7 +1,7 @@
-"""`python -m jcbf.evaluate`."""
+"""`python -m jcbf.evaluate` (see :mod:`jcbf.cli.evaluate`)."""
 
 import sys
 
-from jcbf.evaluate import main
+from jcbf.cli.evaluate import main
 
 sys.exit(main())

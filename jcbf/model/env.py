@@ -20,9 +20,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jcbf.common.arrays import safe_norm
 from jcbf.config import ControllerConfig, SolverConfig
 from jcbf.model.controller import clf_cbf_controls
-from jcbf.model.graph import pairwise_offsets, safe_norm
+from jcbf.model.graph import pairwise_offsets
 from jcbf.scenarios import Scenario
 
 # Perturbed layouts are drawn this many times at once; the first draw without overlaps
@@ -186,6 +187,21 @@ def in_collision(positions, obstacles, params: EnvParams) -> jax.Array:
     return hit_agent | hit_obstacle
 
 
+def agent_reward(state: EnvState, u: jax.Array, feasible: jax.Array, collided: jax.Array,
+                 params: EnvParams) -> jax.Array:
+    """Paper eq. (reward) with DESIGN 1's sign, per agent [N]:
+    ``r_i = (d_i - p_i)/||d_i - p_i|| . u_i - beta [QP of i not solved]`` minus the
+    optional collision penalty (``collided`` [N]: overlapping after the step); 0 for an
+    agent that had reached its goal. ``u`` [N, 2] is the applied control, i.e. the
+    velocity it produces; ``feasible`` [N] bool."""
+    to_goal = state.goals - state.positions
+    direction = to_goal / jnp.maximum(safe_norm(to_goal), 1e-9)[:, None]
+    nav = jnp.sum(direction * u, axis=-1)
+    infeasible = ~feasible
+    return jnp.where(~state.reached, nav - params.beta * infeasible
+                     - params.collision_penalty * collided, 0.0)
+
+
 def step(state: EnvState, cbf_params: jax.Array, params: EnvParams):
     """One control step for all agents.
 
@@ -196,16 +212,9 @@ def step(state: EnvState, cbf_params: jax.Array, params: EnvParams):
     """
     controls = clf_cbf_controls(state, cbf_params, params)
     u = controls.u
-    positions = state.positions + params.dt * u
-
-    to_goal = state.goals - state.positions
-    direction = to_goal / jnp.maximum(safe_norm(to_goal), 1e-9)[:, None]
-    nav = jnp.sum(direction * u, axis=-1)
-    infeasible = ~controls.feasible
-    was_active = ~state.reached
+    positions = state.positions + params.dt * u  # paper eq. (linearsystemdynamics)
     collided = in_collision(positions, state.obstacles, params)
-    reward = jnp.where(was_active, nav - params.beta * infeasible
-                       - params.collision_penalty * collided, 0.0)
+    reward = agent_reward(state, u, controls.feasible, collided, params)
 
     reached = state.reached | _reached(positions, state.goals, params)
     t = state.t + 1

@@ -15,17 +15,12 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jcbf.common.arrays import safe_norm
+
 
 def pairwise_offsets(a: jax.Array, b: jax.Array) -> jax.Array:
     """a [P, 2], b [Q, 2] -> offsets a_p - b_q, shape [P, Q, 2]."""
     return a[:, None, :] - b[None, :, :]
-
-
-def safe_norm(x: jax.Array, axis: int = -1) -> jax.Array:
-    """Euclidean norm with a finite (zero) gradient at the origin."""
-    sq = jnp.sum(x * x, axis=axis)
-    nonzero = sq > 0
-    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
 
 
 def agent_neighbours(positions, agent_mask, sigma) -> jax.Array:

@@ -1,7 +1,7 @@
-"""`python -m jcbf.plot`."""
+"""`python -m jcbf.plot` (:mod:`jcbf.cli.plot`)."""
 
 import sys
 
-from jcbf.plot import main
+from jcbf.cli.plot import main
 
 sys.exit(main())

@@ -1,7 +1,7 @@
-"""`python -m jcbf.rollout`."""
+"""`python -m jcbf.rollout` (see :mod:`jcbf.cli.rollout`)."""
 
 import sys
 
-from jcbf.rollout import main
+from jcbf.cli.rollout import main
 
 sys.exit(main())

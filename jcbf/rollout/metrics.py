@@ -25,6 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jcbf.common.arrays import masked_mean, safe_norm
+
 METRIC_KEYS: tuple[str, ...] = (
     "success",
     "episode_success",
@@ -42,23 +44,16 @@ METRIC_KEYS: tuple[str, ...] = (
 NO_PAIR_CLEARANCE = 1e6
 
 
-def _safe_norm(x: jax.Array) -> jax.Array:
-    """Euclidean norm over the last axis, exactly 0 at 0 with a zero (finite) gradient.
+def spl_per_agent(straight: jax.Array, path: jax.Array, reached: jax.Array) -> jax.Array:
+    """SPL's per-agent term ``S_i l_i / max(l_i, P_i)`` (Anderson et al. 2018; DESIGN 2).
 
-    ``sqrt(sum(x**2))`` has an infinite derivative at 0, which a stationary agent hits at
-    every step; adding a small constant instead would bias path lengths by a few 1e-6 per
-    step. The double ``where`` keeps both the value and the gradient exact.
+    straight l_i, path P_i (m) and reached S_i, all [..., N]. An agent that starts at its
+    goal (l_i = 0) scores S_i: its shortest path is no path.
     """
-    sq = jnp.sum(x * x, axis=-1)
-    nonzero = sq > 0
-    return jnp.where(nonzero, jnp.sqrt(jnp.where(nonzero, sq, 1.0)), 0.0)
-
-
-def _masked_mean(values: jax.Array, mask: jax.Array, axis=None) -> jax.Array:
-    """Mean of `values` where `mask`, 0 where the mask is empty (no 0/0)."""
-    count = jnp.sum(mask, axis=axis)
-    total = jnp.sum(jnp.where(mask, values, 0.0), axis=axis)
-    return jnp.where(count > 0, total / jnp.maximum(count, 1), 0.0)
+    s = reached.astype(jnp.float32)
+    has_dist = straight > 0
+    denom = jnp.where(has_dist, jnp.maximum(straight, path), 1.0)
+    return s * jnp.where(has_dist, straight / denom, 1.0)
 
 
 def episode_metrics(
@@ -138,39 +133,35 @@ def episode_metrics(
     agent_steps = step_valid[:, None] & agent_mask[None, :]  # [T, N]
 
     reached_end = reached[t_real] & agent_mask  # [N]
-    success = _masked_mean(reached_end.astype(jnp.float32), agent_mask)
+    success = masked_mean(reached_end.astype(jnp.float32), agent_mask)
     episode_success = jnp.all(reached_end | ~agent_mask).astype(jnp.float32)
 
     # Path length and SPL. Reached agents stay put, so summing every valid step gives the
     # length "up to reaching" of DESIGN 2.
-    step_len = _safe_norm(positions[1:] - positions[:-1])  # [T, N]
+    step_len = safe_norm(positions[1:] - positions[:-1])  # [T, N]
     path = jnp.sum(jnp.where(agent_steps, step_len, 0.0), axis=0)  # [N]
-    straight = _safe_norm(goals - positions[0])  # [N]
-    s = reached_end.astype(jnp.float32)
-    has_dist = straight > 0
-    denom = jnp.where(has_dist, jnp.maximum(straight, path), 1.0)
-    ratio = jnp.where(has_dist, straight / denom, 1.0)
-    spl = _masked_mean(s * ratio, agent_mask)
-    path_length = _masked_mean(path, agent_mask)
+    straight = safe_norm(goals - positions[0])  # [N]
+    spl = masked_mean(spl_per_agent(straight, path, reached_end), agent_mask)
+    path_length = masked_mean(path, agent_mask)
 
     # Speed and infeasibility over the agent-steps before reaching.
     moving = agent_steps & ~reached[:-1]  # [T, N]
     # A non-positive u_max is not a valid model, but must not turn the metric into inf/NaN.
     full_speed = jnp.where(u_max > 0, math.sqrt(2.0) * u_max, 1.0)
-    speed = _safe_norm(controls) / full_speed  # [T, N]
-    per_agent_speed = _masked_mean(speed, moving, axis=0)  # [N]
-    pct_speed = _masked_mean(per_agent_speed, jnp.any(moving, axis=0))
-    infeasible_rate = _masked_mean((~feasible).astype(jnp.float32), moving)
+    speed = safe_norm(controls) / full_speed  # [T, N]
+    per_agent_speed = masked_mean(speed, moving, axis=0)  # [N]
+    pct_speed = masked_mean(per_agent_speed, jnp.any(moving, axis=0))
+    infeasible_rate = masked_mean((~feasible).astype(jnp.float32), moving)
 
     # Pairwise clearances at every valid time.
     i_idx, j_idx = np.triu_indices(n, k=1)  # static: pairs i < j
     aa_gap = (
-        _safe_norm(positions[:, i_idx] - positions[:, j_idx])
+        safe_norm(positions[:, i_idx] - positions[:, j_idx])
         - (agent_radii[i_idx] + agent_radii[j_idx])[None]
     )  # [T+1, P]
     aa_valid = time_valid[:, None] & (agent_mask[i_idx] & agent_mask[j_idx])[None]
     ao_gap = (
-        _safe_norm(positions[:, :, None, :] - obstacles[None, None, :, :])
+        safe_norm(positions[:, :, None, :] - obstacles[None, None, :, :])
         - (agent_radii[:, None] + obstacle_radii[None, :])[None]
     )  # [T+1, N, M]
     ao_valid = time_valid[:, None, None] & (agent_mask[:, None] & obstacle_mask[None, :])[None]

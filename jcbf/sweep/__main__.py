@@ -1,7 +1,7 @@
-"""`python -m jcbf.sweep`."""
+"""`python -m jcbf.sweep` (see :mod:`jcbf.cli.sweep`)."""
 
 import sys
 
-from jcbf.sweep import main
+from jcbf.cli.sweep import main
 
 sys.exit(main())

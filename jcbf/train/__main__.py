@@ -1,7 +1,7 @@
-"""`python -m jcbf.train`."""
+"""`python -m jcbf.train` (see :mod:`jcbf.cli.train`)."""
 
 import sys
 
-from jcbf.train import main
+from jcbf.cli.train import main
 
 sys.exit(main())

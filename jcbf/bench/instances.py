@@ -1,23 +1,36 @@
-"""Test helper: an independent float64 reference for the per-agent CLF-CBF QP.
+"""What the benchmarks and the QP tests run on: problem instances and environments.
 
-Everything here is NumPy + Clarabel (an interior-point solver), independent of JAX and of
-the project's solvers. Problems are in the inequality form of
-:func:`jcbf.model.qp.inequality_form`: ``min 0.5 x^T diag(q) x  s.t.  A x <= b`` on the rows where
-``mask``, x = (u_x, u_y, delta), rows ordered [CLF, K CBF rows, 4 box rows].
-
-* :func:`reference_solve` solves the QP;
-* :func:`cbf_box_feasible` / :func:`feasibility_margin` decide whether the CBF rows and the
-  box have a common point (the QP's feasibility question; the CLF row has a slack);
-* :func:`random_problems` draws realistic instances (rows built from random states exactly
-  as :func:`jcbf.model.cbf.agent_qp` builds them) mixed with degenerate and infeasible ones.
+* :func:`realistic_problems` (JAX): batches of per-agent CLF-CBF QPs from random local
+  states, their rows built by :func:`jcbf.model.cbf.agent_qp` itself; the ``qp`` bench
+  and the ``qp_batch`` gate solve them.
+* :func:`random_problems` (NumPy, float64 then cast): QPs in the inequality form of
+  :func:`jcbf.model.qp.inequality_form`, realistic ones (rows built from random states as
+  ``agent_qp`` builds them, but by independent NumPy code) mixed with the degenerate and
+  infeasible kinds of :data:`KINDS`. The QP tests and ``experiments/qp_audit.py`` check
+  the solvers on them against :mod:`jcbf.bench.clarabel_qp`; the rates the tests pin
+  were measured on fixed seeds, so the draws must not change for a given seed.
+* The environments of the rollout, reference and train benches: :func:`env_params`,
+  :func:`episode_keys`, :func:`real_agents` and the fixed CBF parameters
+  :data:`FIXED_THETA`.
 """
 
 from __future__ import annotations
 
-import clarabel
-import numpy as np
-import scipy.sparse as sp
+import math
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jcbf.common.errors import InputError
+from jcbf.config import ControllerConfig, SolverConfig
+from jcbf.model import cbf, env
+from jcbf.scenarios import Scenario
+
+NUM_AGENTS = 4  # the agent itself and 3 others: its own row is masked, as in the env
+NUM_OBSTACLES = 8
+# The fixed-CBF parameters of the env bench and the reference: (zeta, eta) = (1, 1).
+FIXED_THETA = (1.0, 1.0, 1.0, 1.0)
 NUM_BOX_ROWS = 4
 
 # Kinds of instance drawn by random_problems; "realistic" is the bulk.
@@ -38,91 +51,64 @@ KINDS = (
 )
 
 
-def _settings(**overrides) -> clarabel.DefaultSettings:
-    s = clarabel.DefaultSettings()
-    s.verbose = False
-    s.tol_gap_abs = 1e-10
-    s.tol_gap_rel = 1e-10
-    s.tol_feas = 1e-10
-    for key, value in overrides.items():
-        setattr(s, key, value)
-    return s
+# --- environments ------------------------------------------------------------------
+
+def env_params(scenario: Scenario, solver: SolverConfig) -> env.EnvParams:
+    """The scenario's environment with the paper's controller and `solver`."""
+    return env.make_env_params(scenario, ControllerConfig(solver=solver))
 
 
-def _active_rows(a, b, mask):
-    """The rows where mask, in float64. A row whose u-part has a squared norm that
-    underflows in a's own dtype (|a| < ~1e-19 in float32) has that part read as zero, as
-    jcbf.model.qp.kkt.normalize_rows and the solvers have it (XLA on CPU flushes subnormals)."""
-    a = np.asarray(a)
-    dtype = a.dtype if np.issubdtype(a.dtype, np.floating) else np.dtype(np.float64)
-    with np.errstate(under="ignore"):
-        norm_sq = np.sum(a[..., :2].astype(dtype) ** 2, axis=-1)
-    zero_u = (norm_sq < np.finfo(dtype).tiny)[..., None] & (np.arange(a.shape[-1]) < 2)
-    a = np.where(zero_u, 0.0, a.astype(np.float64))
-    mask = np.asarray(mask, bool)
-    return a[mask], np.asarray(b, np.float64)[mask]
+def real_agents(params: env.EnvParams) -> int:
+    """The number of agents that are not padding."""
+    return int(np.sum(np.asarray(params.agent_mask)))
 
 
-def reference_solve(q, a, b, mask) -> tuple[np.ndarray | None, bool]:
-    """Solve the QP in float64 with Clarabel.
+def episode_keys(seed: int, num_envs: int) -> jax.Array:
+    """The episode keys of environments 0..num_envs-1 for `seed`."""
+    return jax.random.split(jax.random.PRNGKey(seed), num_envs)
 
-    Shapes: q [3], a [R, 3], b [R], mask [R] (any float dtype; computed in float64).
-    Returns (x [3] or None, feasible). ``x`` is None when the QP is infeasible or Clarabel
-    did not reach an answer; in the latter case the verdict comes from the LP of
-    :func:`cbf_box_feasible`.
+
+# --- JAX: realistic per-agent QPs --------------------------------------------------
+
+def realistic_problems(key: jax.Array, batch: int, config: ControllerConfig | None = None,
+                       num_agents: int = NUM_AGENTS, num_obstacles: int = NUM_OBSTACLES):
+    """`batch` per-agent QPs from random local states; a CLFCBFQP with leading axis batch.
+
+    The agent sits in a 6 m square arena, its goal up to 7.5 m away, the other agents
+    within 3 m (moving at up to u_max per axis), obstacle centres 0.55-3.5 m away;
+    neighbours are those within sigma, as in jcbf.model.graph. CBF parameters are uniform in
+    their ranges (zeta in [0.1, 10], eta in [1, 2]). `config` defaults to the paper's.
     """
-    q = np.asarray(q, np.float64)
-    a_m, b_m = _active_rows(a, b, mask)
-    # Clarabel wants the constraint as b - A x in the nonnegative cone.
-    solver = clarabel.DefaultSolver(
-        sp.csc_matrix(np.diag(q)), np.zeros(3), sp.csc_matrix(a_m), b_m,
-        [clarabel.NonnegativeConeT(a_m.shape[0])], _settings(),
-    )
-    sol = solver.solve()
-    status = sol.status
-    if status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
-        return np.asarray(sol.x, np.float64), True
-    if status in (clarabel.SolverStatus.PrimalInfeasible,
-                  clarabel.SolverStatus.AlmostPrimalInfeasible):
-        return None, False
-    return None, cbf_box_feasible(a, b, mask)
+    config = ControllerConfig() if config is None else config
+
+    def one(k):
+        ks = jax.random.split(k, 8)
+        p = jax.random.uniform(ks[0], (2,), minval=-3.0, maxval=3.0)
+        angle = jax.random.uniform(ks[1], (1 + num_agents + num_obstacles,),
+                                   maxval=2 * math.pi)
+        direction = jnp.stack([jnp.cos(angle), jnp.sin(angle)], axis=-1)
+        goal = p + jax.random.uniform(ks[2], (), maxval=7.5) * direction[0]
+        dist_a = jax.random.uniform(ks[3], (num_agents,), minval=0.2, maxval=3.0)
+        positions = (p + dist_a[:, None] * direction[1:1 + num_agents]).at[0].set(p)
+        velocities = jax.random.uniform(ks[4], (num_agents, 2), minval=-config.u_max,
+                                        maxval=config.u_max)
+        dist_o = jax.random.uniform(ks[5], (num_obstacles,), minval=0.55, maxval=3.5)
+        obstacles = p + dist_o[:, None] * direction[1 + num_agents:]
+        zetas = jax.random.uniform(ks[6], (2,), minval=0.1, maxval=10.0)
+        etas = jax.random.uniform(ks[7], (2,), minval=1.0, maxval=2.0)
+        agent_radii = jnp.full((num_agents,), 0.15)
+        obstacle_radii = jnp.full((num_obstacles,), 0.5)
+        agent_nbr = (jnp.linalg.norm(positions - p, axis=1) <= config.sigma).at[0].set(False)
+        obstacle_nbr = jnp.linalg.norm(obstacles - p, axis=1) - obstacle_radii <= config.sigma
+        return cbf.agent_qp(p, goal, 0.15, positions, velocities, agent_radii, agent_nbr,
+                            obstacles, obstacle_radii, obstacle_nbr,
+                            jnp.concatenate([zetas, etas]), eps=config.eps,
+                            u_max=config.u_max, xi=config.xi)
+
+    return jax.jit(jax.vmap(one))(jax.random.split(key, batch))
 
 
-def feasibility_margin(a, b, mask) -> float:
-    """Largest s with ``n_k . u + s <= b_k / |a_k|`` on every CBF and box row (LP, float64).
-
-    Rows are scaled to unit normals, so s is a distance in the units of u: s > 0 means
-    the CBF rows and the box have a common point with slack s, s < 0 that they have none;
-    |s| tiny means a point-like or nearly empty set, whose verdict rounding can flip. A
-    zero CBF row bounds no region and enters only when violated (0 <= b fails), as
-    s = b. The CLF row (row 0) is ignored. Shapes: a [R, 3], b [R], mask [R].
-    """
-    a, b = _active_rows(np.asarray(a)[1:, :2], np.asarray(b)[1:], np.asarray(mask)[1:])
-    norm = np.linalg.norm(a, axis=1)
-    # A zero row is all or nothing (0 <= b): it bounds no region, so it enters the margin
-    # only when it is violated.
-    zero = norm == 0
-    zero_margin = min(0.0, float(np.min(b[zero]))) if zero.any() else 0.0
-    a, b, norm = a[~zero], b[~zero], norm[~zero]
-    a_n = a / norm[:, None]
-    b_n = b / norm
-    # Variables (u_x, u_y, s): minimise -s subject to [a_n 1] (u, s) <= b_n.
-    a_lp = np.concatenate([a_n, np.ones((a_n.shape[0], 1))], axis=1)
-    solver = clarabel.DefaultSolver(
-        sp.csc_matrix((3, 3)), np.array([0.0, 0.0, -1.0]), sp.csc_matrix(a_lp), b_n,
-        [clarabel.NonnegativeConeT(a_lp.shape[0])], _settings(),
-    )
-    sol = solver.solve()
-    if sol.status not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
-        raise RuntimeError(f"feasibility LP not solved: {sol.status}")
-    margin = float(sol.x[2])
-    return min(margin, zero_margin) if zero_margin < 0 else margin
-
-
-def cbf_box_feasible(a, b, mask) -> bool:
-    """True when the CBF rows and the box have a common point (the QP is feasible)."""
-    return feasibility_margin(a, b, mask) >= 0.0
-
+# --- NumPy: realistic, degenerate and infeasible QPs in inequality form ------------
 
 def _inequality_form(clf_a, clf_b, g, h, cbf_mask, u_max, xi):
     """NumPy twin of jcbf.model.qp.inequality_form for one problem (float64)."""
@@ -267,9 +253,10 @@ def random_problems(rng: np.random.Generator, n: int, k: int = 12, *, num_agents
     (A = 0, b = 1) as in jcbf.model.qp.inequality_form, except for the kind "junk_mask".
     """
     if not 0 < num_agents <= k:
-        raise ValueError(f"need 0 < num_agents <= k, got num_agents={num_agents}, k={k}")
+        raise InputError.for_field(
+            "num_agents", f"must be in [1, k], got num_agents={num_agents}, k={k}")
     if degenerate > 0 and k < 2:
-        raise ValueError(f"degenerate instances need k >= 2 CBF rows, got k={k}")
+        raise InputError.for_field("k", f"must be >= 2 for degenerate instances, got {k}")
     special = KINDS[2:]
     qs, as_, bs, masks, kinds = [], [], [], [], []
     for idx in range(n):

@@ -3,9 +3,7 @@
 :func:`plot_sweep_heatmap` draws two heatmap panels side by side, zeta on a log x axis
 (the grid is geometric in zeta, so the cells have equal widths), eta on a linear y axis,
 the value of each cell written in it (for grids up to 12 x 12) and the best combination
-outlined in red (and named in the panel titles). Like :mod:`jcbf.plot`, it draws on a bare Agg
-:class:`~matplotlib.figure.Figure` (no pyplot, no global backend state) and writes the PNG
-atomically.
+outlined in red (and named in the panel titles).
 """
 
 from __future__ import annotations
@@ -14,16 +12,20 @@ import os
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from matplotlib.ticker import FixedLocator, NullLocator
 
-from jcbf.common.files import atomic_write
+from jcbf.plot.style import (
+    BEST_COLOR,
+    CMAP,
+    ETA_LABEL,
+    GRID_ETA_LABEL,
+    GRID_ZETA_LABEL,
+    ZETA_LABEL,
+    new_figure,
+    save_png,
+)
 
-DPI = 120
-CMAP = "viridis"
-BEST_COLOR = "red"
 # Cells get their value written in them up to this many per axis.
 MAX_ANNOTATED = 12
 
@@ -68,8 +70,7 @@ def plot_sweep_heatmap(zetas, etas, success, spl, out_path: str | os.PathLike,
     y_edges = _edges(etas, log=False, single_half_width=0.05)
     annotate = zetas.size <= MAX_ANNOTATED and etas.size <= MAX_ANNOTATED
 
-    fig = Figure(figsize=(12.0, 4.8), dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
+    fig = new_figure((12.0, 4.8))
     axes = fig.subplots(1, 2)
     for ax, (name, values) in zip(axes, panels.items(), strict=True):
         mesh = ax.pcolormesh(x_edges, y_edges, values.T, cmap=CMAP, vmin=0.0, vmax=1.0,
@@ -83,8 +84,8 @@ def plot_sweep_heatmap(zetas, etas, success, spl, out_path: str | os.PathLike,
         ax.set_xticklabels([f"{z:.3g}" for z in zetas], rotation=45 if zetas.size > 5 else 0)
         ax.yaxis.set_major_locator(FixedLocator(etas))
         ax.set_yticklabels([f"{e:.3g}" for e in etas])
-        ax.set_xlabel(r"$\zeta = \zeta_a = \zeta_o$ (log scale)")
-        ax.set_ylabel(r"$\eta = \eta_a = \eta_o$")
+        ax.set_xlabel(GRID_ZETA_LABEL)
+        ax.set_ylabel(GRID_ETA_LABEL)
         if annotate:
             for iz, z in enumerate(zetas):
                 for ie, e in enumerate(etas):
@@ -97,11 +98,11 @@ def plot_sweep_heatmap(zetas, etas, success, spl, out_path: str | os.PathLike,
             ax.add_patch(Rectangle((x_edges[iz], y_edges[ie]), x_edges[iz + 1] - x_edges[iz],
                                    y_edges[ie + 1] - y_edges[ie], fill=False,
                                    edgecolor=BEST_COLOR, linewidth=2.5, zorder=3))
-            label = (f"{name}\nbest (red box): $\\zeta$ = {zetas[iz]:.3g}, "
-                     f"$\\eta$ = {etas[ie]:.3g}: {values[iz, ie]:.3g}")
+            label = (f"{name}\nbest (red box): {ZETA_LABEL} = {zetas[iz]:.3g}, "
+                     f"{ETA_LABEL} = {etas[ie]:.3g}: {values[iz, ie]:.3g}")
         else:
             label = name
         ax.set_title(label)
     if title:
         fig.suptitle(title)
-    return atomic_write(out_path, lambda fh: fig.savefig(fh, format="png", dpi=DPI), "figure")
+    return save_png(fig, out_path)

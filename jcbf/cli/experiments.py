@@ -1,0 +1,116 @@
+"""The command line of the paper's experiment scripts (``experiments/*.py``): the scale
+flags and their parser. The experiments themselves are library code, :mod:`jcbf.paper`."""
+
+from __future__ import annotations
+
+import argparse
+import textwrap
+
+from jcbf.common.errors import InputError
+from jcbf.common.validate import SEED_LIMIT, check_int
+from jcbf.common.validate import seed_range as _seed_range
+from jcbf.paper.scale import CPU_SCALE, QUICK_SCALE, Scale
+
+# Library fields whose flag in the experiment scripts is not simply --field-name
+# (``@cli_main(flags=FLAGS)``): the scripts set num_envs and num_steps, not minibatches.
+FLAGS = {"num_seeds": "--seeds",
+         "minibatches": "--num-envs x --num-steps: PPOConfig.minibatches"}
+
+def scale_epilog(grid: bool) -> str:
+    """The --help epilog describing the scales (with or without --grid)."""
+    c, q = CPU_SCALE, QUICK_SCALE
+    cg = f" --grid {c.grid[0]} {c.grid[1]}" if grid else ""
+    qg = f" --grid {q.grid[0]} {q.grid[1]}" if grid else ""
+    paragraphs = [
+        f"defaults (CPU-friendly, a few minutes per trained run on 2 cores): --updates "
+        f"{c.updates} --num-envs {c.num_envs} --num-steps {c.num_steps} --seeds {c.seeds}{cg};"
+        " episodes as long as the scenario's max_steps.",
+        f"--quick (smoke test): --updates {q.updates} --num-envs {q.num_envs} --num-steps "
+        f"{q.num_steps} --seeds {q.seeds}{qg} --max-steps {q.max_steps}; explicit flags "
+        "override it.",
+        "paper scale: the 20 seeds" + (" and the 10 x 10 grid over [0.1, 10] x [1, 2]"
+                                       if grid else "")
+        + " are already the paper's, and the defaults; the paper gives no training budget, "
+        "so for a stronger policy train longer (--updates) on more environments (--num-envs "
+        "4096 or more on a GPU).",
+    ]
+    body = "\n".join(textwrap.fill(t, 88, initial_indent="  ", subsequent_indent="    ")
+                     for t in paragraphs)
+    return "scale:\n" + body + "\n"
+
+
+class ExperimentParser(argparse.ArgumentParser):
+    """Usage errors become InputError, hence one line on stderr and exit 2 via cli_main."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def error(self, message):
+        raise InputError(message)
+
+
+def add_scale_arguments(parser: argparse.ArgumentParser, *, default_out: str,
+                        grid: bool = False, seeds_help: str | None = None) -> None:
+    """--quick, --updates, --num-envs, --num-steps, --seed, --seeds, [--grid],
+    --max-steps, --out and --no-progress."""
+    c, q = CPU_SCALE, QUICK_SCALE
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny smoke-test defaults (see 'scale' below)")
+    parser.add_argument("--updates", type=int, default=None,
+                        help=f"PPO updates per trained run (default {c.updates}; "
+                             f"--quick {q.updates})")
+    parser.add_argument("--num-envs", type=int, default=None,
+                        help=f"parallel training environments (default {c.num_envs}; "
+                             f"--quick {q.num_envs})")
+    parser.add_argument("--num-steps", type=int, default=None,
+                        help=f"rollout steps per update (default {c.num_steps}; "
+                             f"--quick {q.num_steps})")
+    parser.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    parser.add_argument("--seeds", type=int, default=None,
+                        help=seeds_help or f"evaluation episodes per method, seeds 0..S-1 "
+                                           f"(default {c.seeds}; --quick {q.seeds})")
+    if grid:
+        parser.add_argument("--grid", type=int, nargs=2, metavar=("NZ", "NE"), default=None,
+                            help=f"fixed-CBF grid: zeta and eta values (default {c.grid[0]} "
+                                 f"{c.grid[1]}, the paper's 100; --quick {q.grid[0]} "
+                                 f"{q.grid[1]})")
+    parser.add_argument("--max-steps", type=int, default=None,
+                        help="episode cap of the evaluation episodes (default: the "
+                             f"scenario's; --quick {q.max_steps})")
+    parser.add_argument("--out", default=default_out,
+                        help=f"output folder (default {default_out})")
+    parser.add_argument("--no-progress", action="store_true", help="no training progress bar")
+
+
+def _positive(flag: str, value) -> int:
+    return check_int(flag, value, 1)
+
+
+def resolve_scale(args: argparse.Namespace) -> Scale:
+    """The Scale of parsed :func:`add_scale_arguments` flags: the --quick or CPU defaults,
+    overridden by every flag given; validated (InputError naming the flag)."""
+    base = QUICK_SCALE if getattr(args, "quick", False) else CPU_SCALE
+    values = {}
+    for flag, name in (("--updates", "updates"), ("--num-envs", "num_envs"),
+                       ("--num-steps", "num_steps"), ("--seeds", "seeds")):
+        value = getattr(args, name, None)
+        values[name] = getattr(base, name) if value is None else _positive(flag, value)
+    grid = getattr(args, "grid", None)
+    if grid is None:
+        values["grid"] = base.grid
+    else:
+        values["grid"] = (_positive("--grid (zeta count)", grid[0]),
+                          _positive("--grid (eta count)", grid[1]))
+    max_steps = getattr(args, "max_steps", None)
+    values["max_steps"] = base.max_steps if max_steps is None else _positive("--max-steps",
+                                                                             max_steps)
+    if not 0 <= getattr(args, "seed", 0) < SEED_LIMIT:
+        raise InputError(f"--seed must be in [0, 2**32), got {args.seed}")
+    return Scale(**values)
+
+
+def seed_range(first: int, count: int, first_flag: str = "--first-seed",
+               count_flag: str = "--seeds") -> list[int]:
+    """Seeds first..first+count-1, all in [0, 2**32), or InputError naming the flags."""
+    return _seed_range(first, count, first_flag, count_flag)

@@ -1,0 +1,153 @@
+"""``python -m jcbf.train``: PPO training of the GNN CBF-tuning policy.
+
+::
+
+    python -m jcbf.train (--scenario NAME | --scenario-file F) --out RUN_DIR \
+        [--num-envs E] [--num-steps T] [--updates U] [--seed S] [--solver exact|osqp] \
+        [--checkpoint-every K] [--eval-episodes N] [--learning-rate LR] \
+        [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed]
+
+writes the run folder of :mod:`jcbf.train.run_folder`. ``--resume`` continues from the
+newest readable checkpoint with the saved config and RNG stream; only ``--updates`` (to
+extend a run) and ``--no-progress`` may differ on resume.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import jax
+
+from jcbf.cli.common import cli_main
+from jcbf.common.errors import InputError
+from jcbf.common.files import check_writable
+from jcbf.common.validate import check_number
+from jcbf.config import SOLVERS, TRAIN_COLLISION_PENALTY, SolverConfig, TrainConfig
+from jcbf.evaluate import headline_means
+from jcbf.scenarios import get_scenario
+from jcbf.train import run_folder
+from jcbf.train.loop import check_devices, train
+from jcbf.train.run_folder import config_differences
+
+# Library fields whose flag is not simply --field-name.
+FLAGS = {"minibatches": "--num-envs x --num-steps: PPOConfig.minibatches"}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m jcbf.train",
+        description="Train the GNN CBF-tuning policy with PPO (one compiled update).")
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--scenario", metavar="NAME", help="named scenario (default poc)")
+    group.add_argument("--scenario-file", metavar="PATH", help="scenario JSON file")
+    parser.add_argument("--out", required=True, help="run folder")
+    parser.add_argument("--num-envs", type=int, help="parallel environments E (default 64)")
+    parser.add_argument("--num-steps", type=int, help="rollout steps per update (default 128)")
+    parser.add_argument("--updates", type=int, help="PPO updates in total (default 150)")
+    parser.add_argument("--seed", type=int, help="training seed (default 0)")
+    parser.add_argument("--solver", choices=SOLVERS, help="QP solver (default exact)")
+    parser.add_argument("--checkpoint-every", type=int, help="updates between checkpoints")
+    parser.add_argument("--eval-episodes", type=int, help="evaluation episodes at the end")
+    parser.add_argument("--learning-rate", type=float, help="Adam learning rate")
+    parser.add_argument("--collision-penalty", type=float,
+                        help="reward shaping per colliding agent-step (default "
+                             f"{TRAIN_COLLISION_PENALTY:g}; 0 = the paper's reward)")
+    parser.add_argument("--paper-features", action="store_true", default=None,
+                        help="paper-exact GNN inputs: no ego features, relative states only")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its latest checkpoint")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--distributed", action="store_true",
+                        help="multi-host: call jax.distributed.initialize() first (cluster "
+                             "settings from the environment); see README, Training")
+    return parser
+
+
+_FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
+    "--num-envs": ("num_envs", "ppo"), "--num-steps": ("num_steps", "ppo"),
+    "--learning-rate": ("learning_rate", "ppo"), "--updates": ("updates", None),
+    "--seed": ("seed", None), "--checkpoint-every": ("checkpoint_every", None),
+    "--eval-episodes": ("eval_episodes", None),
+}
+
+
+def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
+    """`base` with the flags that were given; a flag's value error names the flag."""
+    top, ppo_kw = {}, {}
+    for dest, where in _FLAG_FIELDS.values():
+        value = getattr(args, dest)
+        if value is None:
+            continue
+        (ppo_kw if where == "ppo" else top)[dest] = value
+    if args.scenario is not None or args.scenario_file is not None:
+        top.update(scenario=args.scenario, scenario_file=args.scenario_file)
+    controller = base.controller
+    if args.solver is not None:
+        controller = dataclasses.replace(controller, solver=SolverConfig(name=args.solver))
+    if args.collision_penalty is not None:
+        penalty = check_number("collision_penalty", args.collision_penalty, 0.0)
+        controller = dataclasses.replace(controller, collision_penalty=penalty)
+    policy_config = base.policy
+    if args.paper_features:
+        policy_config = dataclasses.replace(policy_config, ego_features=False)
+    # The configs validate their fields; cli_main names the flag of a field at fault.
+    ppo_config = dataclasses.replace(base.ppo, **ppo_kw)
+    return dataclasses.replace(base, ppo=ppo_config, policy=policy_config,
+                               controller=controller, **top)
+
+
+def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig) -> TrainConfig:
+    """On resume only --updates may change; any other differing flag is an error."""
+    wanted = config_from_args(args, saved)
+    allowed = dataclasses.replace(saved, updates=wanted.updates)
+    if wanted != allowed:
+        diff = [k for k in config_differences(saved, wanted) if k != "updates"]
+        raise InputError(f"--resume uses the run's saved config; these flags differ from it: "
+                         f"{', '.join(diff)} (start a new --out to change them)")
+    return wanted
+
+
+@cli_main(flags=FLAGS)
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.distributed:
+        jax.distributed.initialize()
+    run_dir = Path(args.out)
+    if args.resume:
+        if not (run_dir / run_folder.CONFIG_FILE).exists():
+            raise InputError(f"--resume: nothing to resume in '{run_dir}' "
+                             f"(no {run_folder.CONFIG_FILE})")
+        config = _check_resume_flags(args, run_folder.read_run_config(run_dir))
+        check_devices(config)
+        scenario = run_folder.run_scenario(run_dir)
+        if not run_folder.has_checkpoints(run_dir):
+            raise InputError(f"--resume: '{run_dir}' has no checkpoint yet")
+    else:
+        config = config_from_args(args, TrainConfig())
+        scenario = get_scenario(config.scenario if config.scenario_file is None else None,
+                                config.scenario_file)
+        check_devices(config)
+        check_writable(run_dir / run_folder.CONFIG_FILE, "run folder")
+        if run_folder.has_checkpoints(run_dir):  # refuse before overwriting that run's config
+            raise InputError(f"'{run_dir}' already holds checkpoints; pass --resume to "
+                             "continue that run or choose a new --out")
+    run_folder.write_run_files(run_dir, config, None if args.resume else scenario)
+
+    t0 = time.perf_counter()
+    _, rows = train(config, scenario, run_dir, resume=args.resume,
+                    progress=not args.no_progress)
+    last = rows[-1] if rows else {}
+    summary = {"run": str(run_dir), "updates": config.updates,
+               "wall_s": round(time.perf_counter() - t0, 1),
+               "env_steps": last.get("env_steps"),
+               "last_episode_success": last.get("episode_success"),
+               "last_episode_return": last.get("episode_return")}
+    eval_path = run_dir / run_folder.EVAL_DIR / "eval.json"
+    if eval_path.exists():
+        summary["eval"] = headline_means(json.loads(eval_path.read_text())["metrics"])
+    print(json.dumps(summary, sort_keys=True))
+    return 0

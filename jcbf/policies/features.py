@@ -1,0 +1,89 @@
+"""The GNN's input: every agent's local graph, with relative features (DESIGN 5).
+
+Each agent i sees only edges j -> i from neighbouring agents and l -> i from neighbouring
+obstacles (within sigma, :mod:`jcbf.model.graph`).
+
+**Features** (lengths in units of sigma, velocities in units of u_max, so that all are O(1);
+this rescaling by constants keeps every invariance):
+
+* agent edge j -> i: ``p_j - p_i`` (2), ``v_j - v_i`` (2); rich variant adds the distance
+  ``||p_j - p_i||`` and the clearance ``||p_j - p_i|| - R_i - R_j`` (6 in all, else 4);
+* obstacle edge l -> i: ``o_l - p_i`` (2); rich adds the distance and the clearance
+  ``||o_l - p_i|| - R_i - R_l`` (4 in all, else 2);
+* ego (rich only): ``d_i - p_i`` (2), ``||d_i - p_i||`` (1), ``v_i`` (2) (5, else 0).
+
+``PolicyConfig(ego_features=False)`` is the paper-exact variant: the messages see only
+``x_j - x_i`` and ``o_l - p_i``, and F_u sees only the two aggregated messages.
+
+Masked edges (non-neighbours, self-pairs, padding 1e3 m away) have their features zeroed
+with ``jnp.where`` before any MLP, so that they carry nothing (:mod:`jcbf.policies.gnn`
+also multiplies their messages by the mask). Padding agents get zero ego features.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jcbf.common.arrays import safe_norm
+from jcbf.config import PolicyConfig
+from jcbf.model import graph
+from jcbf.model.env import EnvParams, EnvState
+
+
+@struct.dataclass
+class LocalGraph:
+    """Every agent's local view, for ONE environment.
+
+    agent_features [Ea, Fa] (edge j -> i), obstacle_features [Eo, Fo] (edge l -> i), zero
+    on masked edges; agent_edges, obstacle_edges: the :class:`jcbf.model.graph.Edges`;
+    ego [N, F_ego] (F_ego = 0 in the paper-exact variant), zero for padding agents;
+    node_mask [N] bool (False = padding agent). Sizes: see PolicyConfig.feature_sizes.
+    """
+
+    agent_features: jax.Array
+    obstacle_features: jax.Array
+    agent_edges: graph.Edges
+    obstacle_edges: graph.Edges
+    ego: jax.Array
+    node_mask: jax.Array
+
+
+def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig) -> LocalGraph:
+    """The local graph of every agent: relative features on edges within sigma."""
+    p, v = state.positions, state.velocities
+    r, ro = params.agent_radii, params.obstacle_radii
+    mask = params.agent_mask
+    length = 1.0 / params.sigma
+    speed = 1.0 / params.u_max
+
+    ea = graph.agent_edges(p, mask, params.sigma, config.max_agent_neighbours)
+    eo = graph.obstacle_edges(p, mask, state.obstacles, ro, params.obstacle_mask,
+                              params.sigma, config.max_obstacle_neighbours)
+
+    i, j = ea.receivers, ea.senders
+    rel_p = p[j] - p[i]
+    parts = [rel_p * length, (v[j] - v[i]) * speed]
+    if config.ego_features:
+        dist = safe_norm(rel_p)
+        parts += [dist[:, None] * length, (dist - r[i] - r[j])[:, None] * length]
+    agent_features = jnp.where(ea.mask[:, None], jnp.concatenate(parts, axis=-1), 0.0)
+
+    i, m = eo.receivers, eo.senders
+    rel_o = state.obstacles[m] - p[i]
+    parts = [rel_o * length]
+    if config.ego_features:
+        dist = safe_norm(rel_o)
+        parts += [dist[:, None] * length, (dist - r[i] - ro[m])[:, None] * length]
+    obstacle_features = jnp.where(eo.mask[:, None], jnp.concatenate(parts, axis=-1), 0.0)
+
+    if config.ego_features:
+        to_goal = state.goals - p
+        ego = jnp.concatenate([to_goal * length, safe_norm(to_goal)[:, None] * length,
+                               v * speed], axis=-1)
+        ego = jnp.where(mask[:, None], ego, 0.0)
+    else:
+        ego = jnp.zeros((p.shape[0], 0), p.dtype)
+    return LocalGraph(agent_features=agent_features, obstacle_features=obstacle_features,
+                      agent_edges=ea, obstacle_edges=eo, ego=ego, node_mask=mask)

@@ -1,0 +1,151 @@
+"""One episode as one ``lax.scan``: reset, then a policy and ``env.step`` per step.
+
+A *policy* maps ``(key, state) -> cbf_params [N, 4]`` (:mod:`jcbf.policies`). Evaluation
+episodes freeze once done (no auto-reset), so a trajectory of static length
+``num_steps`` holds one episode whose real length is ``Trajectory.length``;
+:func:`to_record` trims it into the DESIGN-4 record. Batches of episodes are
+:mod:`jcbf.rollout.runner`'s job.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jcbf.model import env, qp
+from jcbf.rollout import metrics
+
+# A policy is a pytree callable (key, state) -> cbf_params [N, 4].
+Policy = Callable[[jax.Array, env.EnvState], jax.Array]
+
+
+
+@struct.dataclass
+class Trajectory:
+    """One episode of static length T (frozen after done).
+
+    positions [T+1, N, 2]; controls [T, N, 2]; cbf_params [T, N, 4]; status [T, N] int32;
+    reached [T+1, N]; rewards [T, N]; goals, starts [N, 2]; obstacles [M, 2];
+    length [] int32: the real number of steps taken (<= T).
+    """
+
+    positions: jax.Array
+    controls: jax.Array
+    cbf_params: jax.Array
+    status: jax.Array
+    reached: jax.Array
+    rewards: jax.Array
+    goals: jax.Array
+    starts: jax.Array
+    obstacles: jax.Array
+    length: jax.Array
+
+    @property
+    def feasible(self) -> jax.Array:
+        return self.status == qp.SOLVED
+
+
+def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: int
+            ) -> Trajectory:
+    """Reset with `key`, then run `policy` for at most `num_steps` steps (static int)."""
+    key_reset, key_policy = jax.random.split(key)
+    del key
+    state0 = env.reset(key_reset, params)
+
+    def body(state, step_key):
+        theta = policy(step_key, state)
+        next_state, reward, _, info = env.step(state, theta, params)
+        # Finished episodes stand still: the scan has a static length.
+        frozen = state.done
+        next_state = jax.tree.map(lambda old, new: jnp.where(frozen, old, new), state,
+                                  next_state)
+        status = jnp.where(frozen, qp.SOLVED, info["status"])
+        controls = jnp.where(frozen, 0.0, info["controls"])
+        reward = jnp.where(frozen, 0.0, reward)
+        out = (next_state.positions, next_state.reached, controls, theta, status, reward,
+               ~frozen)
+        return next_state, out
+
+    keys = jax.random.split(key_policy, num_steps)
+    _, (pos, reached, controls, theta, status, rewards, took) = jax.lax.scan(body, state0, keys)
+    return Trajectory(
+        positions=jnp.concatenate([state0.positions[None], pos]),
+        controls=controls,
+        cbf_params=theta,
+        status=status.astype(jnp.int32),
+        reached=jnp.concatenate([state0.reached[None], reached]),
+        rewards=rewards,
+        goals=state0.goals,
+        starts=state0.starts,
+        obstacles=state0.obstacles,
+        length=jnp.sum(took).astype(jnp.int32),
+    )
+
+
+def trajectory_metrics(traj: Trajectory, params: env.EnvParams) -> dict[str, jax.Array]:
+    """DESIGN-2 metrics of one (untrimmed) trajectory; vmap for batches."""
+    m = metrics.episode_metrics(
+        traj.positions, traj.controls, traj.feasible, traj.reached, traj.goals,
+        traj.obstacles, params.agent_radii, params.obstacle_radii, params.u_max,
+        agent_mask=params.agent_mask, obstacle_mask=params.obstacle_mask,
+        num_steps=traj.length, max_steps=params.max_steps,
+    )
+    valid = (jnp.arange(traj.status.shape[0]) < traj.length)[:, None] & params.agent_mask
+    m["unconverged_rate"] = jnp.sum(valid & (traj.status == qp.UNCONVERGED)) / jnp.maximum(
+        jnp.sum(valid), 1)
+    m["return"] = jnp.sum(traj.rewards)
+    return m
+
+def episode_keys(seeds) -> jax.Array:
+    """Reset keys [S, 2] for integer seeds: episode `seed` always starts from
+    ``jax.random.PRNGKey(seed)``, so every tool (rollout, sweep, evaluate) that is given
+    the same seeds plays the same perturbed layouts."""
+    return jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+
+
+def random_policy_keys(seeds) -> jax.Array:
+    """RandomCBF keys [S, 2] for integer seeds: ``fold_in(PRNGKey(seed), 1)``.
+
+    Different from the episode key ``PRNGKey(seed)`` of :func:`episode_keys` and from the
+    reset key that :func:`rollout` splits off it (``split(PRNGKey(seed))[0]``, which is
+    ``fold_in(PRNGKey(seed), 0)``), so the random parameters are independent of the
+    layout's perturbation. Note: with JAX's default partitionable threefry it *equals*
+    rollout's other half, ``split(PRNGKey(seed))[1]``, the parent of the per-step keys
+    (so RandomCBF's period-j draw uses step j's key); this is harmless because RandomCBF
+    ignores the per-step keys, but a policy that samples from them and also takes this
+    key would see correlated draws.
+    """
+    return jax.vmap(lambda k: jax.random.fold_in(k, 1))(episode_keys(seeds))
+
+
+def to_record(traj: Trajectory, params: env.EnvParams) -> dict[str, np.ndarray]:
+    """Trim one trajectory to its real length and padding, as the DESIGN-4 record."""
+    t = int(traj.length)
+    n = int(np.sum(np.asarray(params.agent_mask)))
+    m = int(np.sum(np.asarray(params.obstacle_mask)))
+    a = lambda x: np.asarray(x)
+    scalar = lambda x: np.asarray(x, np.float64)
+    return {
+        "positions": a(traj.positions)[: t + 1, :n].astype(np.float64),
+        "controls": a(traj.controls)[:t, :n].astype(np.float64),
+        "cbf_params": a(traj.cbf_params)[:t, :n].astype(np.float64),
+        "feasible": a(traj.feasible)[:t, :n].astype(bool),
+        "reached": a(traj.reached)[: t + 1, :n].astype(bool),
+        "goals": a(traj.goals)[:n].astype(np.float64),
+        "obstacles": a(traj.obstacles)[:m].astype(np.float64),
+        "agent_radii": a(params.agent_radii)[:n].astype(np.float64),
+        "obstacle_radii": a(params.obstacle_radii)[:m].astype(np.float64),
+        "dt": scalar(params.dt),
+        "u_max": scalar(params.u_max),
+        "sigma": scalar(params.sigma),
+        "xi": scalar(params.xi),
+        "eps": scalar(params.eps),
+        "goal_tol": scalar(params.goal_tol),
+    }
+
+
+compiled_rollout = jax.jit(rollout, static_argnames="num_steps")

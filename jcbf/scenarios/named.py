@@ -1,0 +1,172 @@
+"""The paper's named scenarios (DESIGN 3): deterministic base layouts plus the sizes of
+their seeded perturbation."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+
+import numpy as np
+
+from jcbf.scenarios.files import load_scenario_file
+from jcbf.scenarios.types import (
+    AGENT_RADIUS,
+    MAX_STEPS,
+    OBSTACLE_RADIUS,
+    Scenario,
+    ScenarioError,
+    check_scenario,
+)
+
+
+def _named(
+    name: str,
+    starts: list[list[float]],
+    goals: list[list[float]],
+    obstacles: list[list[float]],
+    description: str,
+    *,
+    max_steps: int = MAX_STEPS,
+    perturb: float = 0.0,
+    obstacle_perturb: float = 0.0,
+    shift: float = 0.0,
+) -> Scenario:
+    starts_arr = np.array(starts, dtype=float)
+    obstacles_arr = np.array(obstacles, dtype=float).reshape(-1, 2)
+    scenario = Scenario(
+        name=name,
+        starts=starts_arr,
+        goals=np.array(goals, dtype=float),
+        obstacles=obstacles_arr,
+        agent_radii=np.full(len(starts_arr), AGENT_RADIUS),
+        obstacle_radii=np.full(len(obstacles_arr), OBSTACLE_RADIUS),
+        max_steps=max_steps,
+        perturb=perturb,
+        obstacle_perturb=obstacle_perturb,
+        shift=shift,
+        description=" ".join(description.split()),
+    )
+    return check_scenario(scenario, f"named scenario {name!r}")
+
+
+def poc() -> Scenario:
+    """Paper's proof of concept: 4 agents top -> bottom through 4 obstacles at y = 0."""
+    return _named(
+        "poc",
+        starts=[[-1.5, 2.5], [-0.5, 2.5], [0.5, 2.5], [1.5, 2.5]],
+        goals=[[0.5, -2.5], [-1.5, -2.5], [-0.5, -2.5], [2.1, -2.5]],
+        # Surface gaps 0.8, 0.8 and 0.4 m: only the last one (obstacles 2, 3) is one-agent.
+        obstacles=[[-2.5, 0.0], [-0.7, 0.0], [1.1, 0.0], [2.5, 0.0]],
+        perturb=0.2,
+        description="""
+            Proof of concept (paper): 4 agents start on y = 2.5 and go to y = -2.5 in a
+            shuffled order, so agents 0, 1 and 2 cross paths while passing a row of 4
+            obstacles at y = 0. Gaps between obstacle surfaces are 0.8, 0.8 and 0.4 m; the
+            last (obstacles 2 and 3, x = 1.6..2.0) fits one agent (0.3 m wide) and lies on
+            agent 3's straight line. Starts and goals jitter by up to 0.2 m per axis.
+        """,
+    )
+
+
+# narrow_passage wall: centres 0.9 m apart (disks overlap by 0.1 m, so nothing leaks between
+# them) except the pair at x = +-0.7, whose surfaces are 1.4 - 2 * 0.5 = 0.4 m apart.
+_WALL_X = (-3.4, -2.5, -1.6, -0.7, 0.7, 1.6, 2.5, 3.4)
+
+
+def narrow_passage() -> Scenario:
+    """Two pairs swap sides of a wall through its single one-agent gap."""
+    return _named(
+        "narrow_passage",
+        starts=[[-1.0, 2.0], [1.0, 2.0], [-1.0, -2.0], [1.0, -2.0]],
+        goals=[[1.0, -2.0], [-1.0, -2.0], [1.0, 2.0], [-1.0, 2.0]],
+        obstacles=[[x, 0.0] for x in _WALL_X],
+        perturb=0.1,
+        description="""
+            Narrow passage: a wall of 8 overlapping obstacle disks along y = 0 spanning
+            x = -3.9..3.9 has a single 0.4 m gap at x = 0, wider than one agent (0.3 m) and
+            narrower than two side by side. Two agents above and two below swap sides
+            diagonally; all four straight lines cross at the gap, and agents 0/3 and 1/2
+            travel the same line head-on, so they must take turns (yield) to get through.
+            Starts and goals jitter by up to 0.1 m per axis.
+        """,
+    )
+
+
+def cross() -> Scenario:
+    """4 agents from N, E, S, W to the opposite side; all paths meet at the origin."""
+    return _named(
+        "cross",
+        starts=[[0.0, 2.2], [2.2, 0.0], [0.0, -2.2], [-2.2, 0.0]],
+        goals=[[0.0, -2.2], [-2.2, 0.0], [0.0, 2.2], [2.2, 0.0]],
+        obstacles=[[1.5, 1.5], [-1.5, 1.5], [-1.5, -1.5], [1.5, -1.5]],
+        perturb=0.1,
+        description="""
+            Crossroads: 4 agents start at N, E, S and W, 2.2 m from the origin, and go to the
+            opposite side, so all four straight paths meet at the origin at the same time.
+            Obstacles at (+-1.5, +-1.5) make 2 m wide roads. Tests symmetric multi-agent
+            conflict resolution without deadlock. Starts and goals jitter by up to 0.1 m.
+        """,
+    )
+
+
+def singularity() -> Scenario:
+    """Start, obstacle centre and goal exactly collinear for each agent."""
+    return _named(
+        "singularity",
+        starts=[[-1.2, 2.2], [1.2, -2.2]],
+        goals=[[-1.2, -2.2], [1.2, 2.2]],
+        obstacles=[[-1.2, 0.0], [1.2, 0.0]],
+        shift=0.5,
+        description="""
+            Singularity: each of 2 agents has an obstacle centred exactly on the straight
+            line from its start to its goal, the local minimum where a fixed CBF brakes the
+            agent head-on with no sideways component and it stalls in front of the obstacle.
+            Independent jitter would break the collinearity, so the seeded perturbation is
+            only a common shift of the whole layout (up to 0.5 m per axis); perturb and
+            obstacle_perturb are 0.
+        """,
+    )
+
+
+def generalization() -> Scenario:
+    """Paper Fig. 5: 8 obstacles in two staggered rows, randomly shifted, 750 steps."""
+    # Rows are mirror images through the origin, staggered by half the 1.6 m spacing.
+    row_top = [[x, 1.1] for x in (-2.8, -1.2, 0.4, 2.0)]
+    row_bottom = [[-x, -y] for x, y in reversed(row_top)]
+    return _named(
+        "generalization",
+        starts=[[-2.25, 3.5], [-0.75, 3.5], [0.75, 3.5], [2.25, 3.5]],
+        goals=[[-0.75, -3.5], [-2.25, -3.5], [2.25, -3.5], [0.75, -3.5]],
+        obstacles=row_top + row_bottom,
+        max_steps=750,
+        perturb=0.3,
+        obstacle_perturb=0.3,
+        description="""
+            Generalisation (paper Fig. 5): 4 agents go from y = 3.5 to y = -3.5 (neighbouring
+            pairs swap columns) through 8 obstacles in two staggered rows at y = +-1.1, in a
+            larger area with 750 steps. Starts, goals (up to 0.3 m per axis) and obstacles
+            (up to 0.3 m) are randomly shifted, so a policy sees layouts it was not tuned on.
+        """,
+    )
+
+
+NAMED_SCENARIOS: dict[str, Callable[[], Scenario]] = {
+    "poc": poc,
+    "narrow_passage": narrow_passage,
+    "cross": cross,
+    "singularity": singularity,
+    "generalization": generalization,
+}
+
+
+def get_scenario(name: str | None = None, path: str | os.PathLike | None = None) -> Scenario:
+    """The named scenario `name`, or the scenario file at `path` (exactly one of them)."""
+    if (name is None) == (path is None):
+        raise ScenarioError("give exactly one of a scenario name or a scenario file")
+    if path is not None:
+        return load_scenario_file(path)
+    if name not in NAMED_SCENARIOS:
+        raise ScenarioError(
+            f"unknown scenario {name!r}; choose one of: {', '.join(NAMED_SCENARIOS)}"
+        )
+    return NAMED_SCENARIOS[name]()

@@ -1,0 +1,110 @@
+"""The sweep's output folder: sweep.json, best.json, best_rollout.npz, heatmap.png.
+
+``sweep.json`` holds the mean and std of every metric per combination, ``best.json`` the
+winner (:data:`BEST_CRITERION`), ``best_rollout.npz`` its first-seed episode (DESIGN 4)
+and ``heatmap.png`` the grid of episode success and SPL; ``random.json`` is the
+random-CBF baseline's summary on the same seeds.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jcbf.common.files import finite_or_none, write_json
+from jcbf.config import ETA_RANGE, ZETA_RANGE
+from jcbf.plot import plot_sweep_heatmap
+from jcbf.rollout import records
+from jcbf.rollout.scan import to_record
+from jcbf.sweep.grid import GRID_ORDER
+from jcbf.sweep.search import SweepResult, best_index
+
+OUTPUT_FILES = {
+    "sweep": "sweep.json",
+    "best": "best.json",
+    "best_rollout": "best_rollout.npz",
+    "heatmap": "heatmap.png",
+    "config": "config.json",
+}
+RANDOM_FILE = "random.json"
+BEST_CRITERION = ("highest mean episode_success, then highest mean spl, then lowest index")
+
+
+def sweep_entries(grid: np.ndarray, summary: Mapping[str, Mapping[str, np.ndarray]]
+                  ) -> list[dict[str, Any]]:
+    """One JSON-ready entry per combination: index, zeta, eta, cbf_params [4], mean, std
+    (metric -> float; a non-finite value becomes null)."""
+    entries = []
+    for p, theta in enumerate(np.asarray(grid, np.float64)):
+        entries.append({
+            "index": p,
+            "zeta": float(theta[0]),
+            "eta": float(theta[2]),
+            "cbf_params": [float(v) for v in theta],
+            "mean": {k: finite_or_none(v["mean"][p]) for k, v in summary.items()},
+            "std": {k: finite_or_none(v["std"][p]) for k, v in summary.items()},
+        })
+    return entries
+
+
+def write_sweep(result: SweepResult, out: str | Path, *, scenario_name: str, zetas, etas,
+                zeta_range: Sequence[float] = ZETA_RANGE, eta_range: Sequence[float] = ETA_RANGE,
+                solver: str = "exact") -> tuple[list[dict[str, Any]], int]:
+    """Write a grid sweep's outputs into `out`: sweep.json, best.json, best_rollout.npz (the
+    best combination's first-seed episode) and heatmap.png.
+
+    `result` must come from :func:`run_sweep` on ``parameter_grid(zeta_range, eta_range,
+    len(zetas), len(etas))`` (zetas, etas from :func:`grid_axes`). Returns (the entries of
+    :func:`sweep_entries`, the best index of :func:`best_index`).
+    """
+    out = Path(out)
+    zetas, etas = np.asarray(zetas, np.float64), np.asarray(etas, np.float64)
+    num_zeta, num_eta = zetas.size, etas.size
+    if result.grid.shape[0] != num_zeta * num_eta:
+        raise ValueError(f"the sweep has {result.grid.shape[0]} combinations, the axes "
+                         f"{num_zeta} x {num_eta}")
+    seeds = list(result.seeds)
+    summary = result.summary
+    entries = sweep_entries(result.grid, summary)
+    best = best_index(summary)
+    sweep = {
+        "scenario": scenario_name,
+        "seeds": seeds,
+        "grid": [num_zeta, num_eta],
+        "grid_order": GRID_ORDER,
+        "zeta_range": [float(v) for v in zeta_range],
+        "eta_range": [float(v) for v in eta_range],
+        "zetas": zetas.tolist(),
+        "etas": etas.tolist(),
+        "solver": solver,
+        "max_steps": result.num_steps,
+        "compile_s": result.compile_s,
+        "run_s": result.run_s,
+        "episodes": result.grid.shape[0] * len(seeds),
+        "memory_bytes": result.memory_bytes,
+        "metrics": sorted(summary),
+        "best_index": best,
+        "results": entries,
+    }
+    write_json(out / OUTPUT_FILES["sweep"], sweep, "sweep file")
+    best_entry = {**entries[best], "criterion": BEST_CRITERION, "scenario": scenario_name,
+                  "seeds": seeds, "rollout_seed": seeds[0]}
+    write_json(out / OUTPUT_FILES["best"], best_entry, "best file")
+    records.save_rollout(out / OUTPUT_FILES["best_rollout"],
+                         to_record(result.trajectory(best, 0), result.params))
+    iz, ie = divmod(best, num_eta)
+    plot_sweep_heatmap(
+        zetas, etas, summary["episode_success"]["mean"].reshape(num_zeta, num_eta),
+        summary["spl"]["mean"].reshape(num_zeta, num_eta), out / OUTPUT_FILES["heatmap"],
+        best=(iz, ie),
+        title=f"{scenario_name}: fixed CBF grid search, {len(seeds)} seeds ({solver})")
+    return entries, best
+
+
+def summary_json(metrics: Mapping[str, np.ndarray]) -> dict[str, dict[str, float | None]]:
+    flat = {k: np.asarray(v, np.float64).reshape(-1) for k, v in metrics.items()}
+    return {"mean": {k: finite_or_none(v.mean()) for k, v in flat.items()},
+            "std": {k: finite_or_none(v.std()) for k, v in flat.items()}}

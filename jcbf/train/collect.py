@@ -1,0 +1,99 @@
+"""Experience collection: ``num_steps`` steps of E environments with auto-reset.
+
+The policy samples z, the environment steps with ``to_cbf_params(z)``, and an
+environment whose episode ended restarts from a fresh perturbed layout inside the scan.
+Samples are agent-steps. An agent that has reached its goal stands still with reward 0
+(DESIGN 1); its later steps carry no decision, so they are masked out of the loss, and
+reaching is a terminal state for that agent's return. The end of an episode (all agents
+reached, or ``max_steps``) is terminal for every agent. Padding agents never count."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jcbf import policies as policy
+from jcbf.config import PolicyConfig, PPOConfig
+from jcbf.model import env
+from jcbf.rollout.metrics import spl_per_agent
+from jcbf.train.state import EpisodeStats, RunnerState, Transition, zero_stats
+
+
+def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
+             policy_config: PolicyConfig):
+    """num_steps steps of E environments with auto-reset.
+
+    Returns (runner, Transition [T, E], episode summaries [T, E] dict).
+    """
+    apply = jax.vmap(policy.apply, in_axes=(None, 0, None, None))
+    step = jax.vmap(env.step, in_axes=(0, 0, None))
+    reset = jax.vmap(env.reset, in_axes=(0, None))
+    agent_mask = env_params.agent_mask
+
+    def one_step(carry, _):
+        state, stats, key = carry
+        key, key_action, key_reset = jax.random.split(key, 3)
+        out = apply(runner.net_params, state, env_params, policy_config)
+        z = policy.sample(key_action, out.mean, out.log_std)
+        log_prob = policy.log_prob_raw(z, out.mean, out.log_std)
+        next_state, reward, done, info = step(state, policy.to_cbf_params(z), env_params)
+
+        active = ~state.reached & agent_mask
+        terminal = next_state.reached | done[:, None]
+        speed = jnp.linalg.norm(info["controls"], axis=-1)
+        stats = EpisodeStats(
+            team_return=stats.team_return + jnp.sum(reward, axis=-1),
+            path_length=stats.path_length + jnp.where(active, speed * env_params.dt, 0.0))
+        start_dist = jnp.linalg.norm(next_state.goals - next_state.starts, axis=-1)
+        spl_agent = spl_per_agent(start_dist, stats.path_length, next_state.reached)
+        num_real = jnp.maximum(jnp.sum(agent_mask), 1)
+        episode = {
+            "done": done,
+            "return": stats.team_return,
+            "success": jnp.sum(next_state.reached & agent_mask, axis=-1) / num_real,
+            "episode_success": jnp.all(next_state.reached, axis=-1),
+            "spl": jnp.sum(jnp.where(agent_mask, spl_agent, 0.0), axis=-1) / num_real,
+            "length": next_state.t,
+            "infeasible": jnp.sum(active & ~info["feasible"], axis=-1),
+            "collided": jnp.sum(active & info["collided"], axis=-1),
+            "active": jnp.sum(active, axis=-1),
+            "reward": jnp.sum(reward, axis=-1),
+        }
+
+        fresh = reset(jax.random.split(key_reset, done.shape[0]), env_params)
+        restart = lambda new, old: jnp.where(
+            done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
+        next_state = jax.tree.map(restart, fresh, next_state)
+        stats = jax.tree.map(restart, zero_stats(*stats.path_length.shape), stats)
+
+        transition = Transition(
+            state=state, z=z, log_prob=log_prob, value=out.value,
+            reward=reward * ppo_config.reward_scale, active=active, terminal=terminal)
+        return (next_state, stats, key), (transition, episode)
+
+    carry = (runner.env_state, runner.stats, runner.key)
+    (env_state, stats, key), (transitions, episodes) = jax.lax.scan(
+        one_step, carry, None, length=ppo_config.num_steps)
+    runner = runner.replace(env_state=env_state, stats=stats, key=key)
+    return runner, transitions, episodes
+
+
+def episode_summary(episodes: dict) -> dict:
+    """Means over the episodes that ended during the rollout (NaN when none did)."""
+    done = episodes["done"]
+    count = jnp.sum(done)
+    mean_done = lambda x: jnp.where(count > 0, jnp.sum(jnp.where(done, x, 0.0)) / count,
+                                    jnp.nan)
+    return {
+        "episodes": count,
+        "episode_return": mean_done(episodes["return"]),
+        "success": mean_done(episodes["success"]),
+        "episode_success": mean_done(episodes["episode_success"].astype(jnp.float32)),
+        "spl": mean_done(episodes["spl"]),
+        "episode_length": mean_done(episodes["length"].astype(jnp.float32)),
+        "infeasible_rate": jnp.sum(episodes["infeasible"])
+        / jnp.maximum(jnp.sum(episodes["active"]), 1),
+        "collision_rate": jnp.sum(episodes["collided"])
+        / jnp.maximum(jnp.sum(episodes["active"]), 1),
+        "reward_per_step": jnp.mean(episodes["reward"]),
+    }

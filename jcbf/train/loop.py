@@ -1,0 +1,102 @@
+"""The training loop: the host side around the one compiled PPO update.
+
+The host only moves a dict of scalars per update off the device; everything else
+(collection, GAE, PPO epochs) happens inside :func:`jcbf.train.update.update`. It shows
+a progress bar, appends ``metrics.csv`` and TensorBoard scalars, checkpoints every K
+updates and at the end, and finally draws the learning curve and evaluates the policy
+(:mod:`jcbf.evaluate`) into the run folder (:mod:`jcbf.train.run_folder`).
+
+``resume=True`` continues from the newest readable checkpoint with the saved config and
+RNG stream, so an interrupted run ends with the same parameters as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import jax
+from tqdm import tqdm
+
+from jcbf.common.errors import InputError
+from jcbf.config import TrainConfig
+from jcbf.evaluate import evaluate_and_write
+from jcbf.model import env
+from jcbf.plot import plot_learning_curve
+from jcbf.scenarios import Scenario
+from jcbf.train import checkpoint
+from jcbf.train.logging import MetricsLog
+from jcbf.train.run_folder import EVAL_DIR, LEARNING_CURVE_FILE, build_runner
+from jcbf.train.update import compile_update
+
+
+def check_devices(config: TrainConfig) -> int:
+    """The number of devices, which must divide ``ppo.num_envs`` (field ``num_envs``)."""
+    num_devices = len(jax.devices())
+    if config.ppo.num_envs % num_devices:
+        raise InputError.for_field("num_envs", f"({config.ppo.num_envs}) must be divisible "
+                                   f"by the number of devices ({num_devices})")
+    return num_devices
+
+
+def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool = False,
+          progress: bool = True, evaluate_at_end: bool = True):
+    """Run (or resume) training; returns (runner, list of metric rows)."""
+    num_devices = check_devices(config)
+    env_params = env.make_env_params(scenario, config.controller)
+    runner = build_runner(config, env_params)
+    mngr = checkpoint.manager(run_dir, config.keep_checkpoints)
+    start = 0
+    if resume:
+        start, runner = checkpoint.restore_latest(mngr, runner)
+    elif checkpoint.available_steps(mngr):  # library callers; the CLI checks earlier
+        raise InputError(f"'{run_dir}' already holds checkpoints; pass --resume to "
+                         "continue that run or choose a new --out")
+
+    update_fn, compile_s = compile_update(runner, env_params, config.ppo, config.policy)
+    steps_per_update = config.ppo.num_envs * config.ppo.num_steps
+    # With several processes (jax.distributed) only the first writes logs and figures;
+    # orbax coordinates the checkpoint writes itself.
+    primary = jax.process_index() == 0
+    log = MetricsLog(run_dir, start, write=primary)
+    bar = tqdm(total=config.updates, initial=start, disable=not (progress and primary),
+               unit="update", dynamic_ncols=True, file=sys.stderr)
+    bar.write(f"compiled the update in {compile_s:.1f} s; "
+              f"{steps_per_update} env-steps per update on {num_devices} device(s)")
+    try:
+        for u in range(start, config.updates):
+            t0 = time.perf_counter()
+            runner, metrics = update_fn(runner, env_params)
+            metrics = jax.device_get(metrics)
+            seconds = time.perf_counter() - t0
+            row = {"update": u + 1, "env_steps": (u + 1) * steps_per_update,
+                   "update_s": round(seconds, 4),
+                   "env_steps_per_s": round(steps_per_update / seconds, 1)}
+            row.update({k: float(v) for k, v in metrics.items()})
+            log.append(row)
+            if (u + 1) % config.checkpoint_every == 0 or u + 1 == config.updates:
+                checkpoint.save(mngr, u + 1, runner)
+            bar.set_postfix(sps=f"{row['env_steps_per_s']:.0f}",
+                            ret=f"{row['episode_return']:.1f}",
+                            succ=f"{row['episode_success']:.2f}",
+                            infeas=f"{row['infeasible_rate']:.3f}",
+                            coll=f"{row['collision_rate']:.3f}")
+            bar.update(1)
+    finally:
+        bar.close()
+        log.close()
+        mngr.close()
+
+    if not primary:
+        return runner, log.rows
+    if log.rows:
+        plot_learning_curve(log.rows, run_dir / LEARNING_CURVE_FILE,
+                                 title=f"PPO on {scenario.name}")
+    if evaluate_at_end and config.eval_episodes > 0:
+        net_params = jax.device_get(runner.net_params)  # replicated: a host copy
+        evaluate_and_write(net_params, config.policy, env_params,
+                           seeds=range(config.eval_episodes), out_dir=run_dir / EVAL_DIR,
+                           meta={"run": str(run_dir), "update": config.updates,
+                                 "scenario": scenario.name})
+    return runner, log.rows

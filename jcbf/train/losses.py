@@ -1,0 +1,95 @@
+"""The pure pieces of PPO: advantages and losses, with shapes in their docstrings.
+
+:func:`compute_gae` (generalised advantage estimation, Schulman et al. 2016),
+the clipped surrogate and value losses (Schulman et al. 2017) and :func:`ppo_loss`, the
+objective of one minibatch. Every mean is over the *active* agent-steps only
+(:func:`jcbf.common.arrays.masked_mean`)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jcbf import policies as policy
+from jcbf.common.arrays import masked_mean
+from jcbf.config import PolicyConfig, PPOConfig
+from jcbf.model import env
+from jcbf.train.state import Transition
+
+
+def compute_gae(rewards: jax.Array, values: jax.Array, terminals: jax.Array,
+                last_values: jax.Array, gamma: float, gae_lambda: float):
+    """Generalised advantage estimates, scanning backwards over time (axis 0).
+
+    rewards, values, terminals: [T, ...]; last_values: [...] (value of the state after
+    the last step). ``terminals[t]`` = the return ends after step t: no bootstrap from
+    ``values[t + 1]`` (which then belongs to a new episode).
+    Returns (advantages, returns), both [T, ...], returns = advantages + values.
+    """
+    not_end = 1.0 - terminals.astype(values.dtype)
+
+    def backwards(carry, x):
+        next_advantage, next_value = carry
+        reward, value, cont = x
+        delta = reward + gamma * next_value * cont - value
+        advantage = delta + gamma * gae_lambda * cont * next_advantage
+        return (advantage, value), advantage
+
+    init = (jnp.zeros_like(last_values), last_values)
+    _, advantages = jax.lax.scan(backwards, init, (rewards, values, not_end), reverse=True)
+    return advantages, advantages + values
+
+
+def clipped_policy_loss(log_prob, old_log_prob, advantages, mask, clip_eps):
+    """PPO's clipped surrogate, negated for minimisation, averaged over `mask`.
+
+    ``-min(r A, clip(r, 1 - eps, 1 + eps) A)`` with ``r = exp(log_prob - old_log_prob)``.
+    Returns (loss, approx_kl, clip_frac); approx_kl is the ``(r - 1) - log r`` estimator.
+    """
+    log_ratio = log_prob - old_log_prob
+    ratio = jnp.exp(log_ratio)
+    clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)
+    loss = masked_mean(-jnp.minimum(ratio * advantages, clipped * advantages), mask)
+    approx_kl = masked_mean((ratio - 1.0) - log_ratio, mask)
+    clip_frac = masked_mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32), mask)
+    return loss, approx_kl, clip_frac
+
+
+def clipped_value_loss(value, old_value, returns, mask, clip_eps):
+    """``0.5 max((V - R)^2, (V_clip - R)^2)`` averaged over `mask`, where V_clip keeps the
+    new value within clip_eps of the value the rollout saw (as in the PPO reference code).
+    """
+    value_clipped = old_value + jnp.clip(value - old_value, -clip_eps, clip_eps)
+    return 0.5 * masked_mean(jnp.maximum((value - returns) ** 2,
+                                          (value_clipped - returns) ** 2), mask)
+
+
+def normalize_advantages(advantages, mask):
+    """Zero mean, unit std over the masked entries (masked-out entries are ignored)."""
+    mean = masked_mean(advantages, mask)
+    std = jnp.sqrt(masked_mean((advantages - mean) ** 2, mask))
+    return (advantages - mean) / (std + 1e-8)
+
+
+def ppo_loss(net_params, batch: Transition, advantages, returns, env_params: env.EnvParams,
+             ppo_config: PPOConfig, policy_config: PolicyConfig):
+    """Clipped PPO objective on a minibatch of environment-steps (leading axis [B]).
+
+    ``policy + vf_coef * value - ent_coef * entropy``, every term averaged over the active
+    agent-steps only. Returns (total, parts) with parts = {policy_loss, value_loss,
+    entropy, approx_kl, clip_frac}.
+    """
+    out = jax.vmap(policy.apply, in_axes=(None, 0, None, None))(
+        net_params, batch.state, env_params, policy_config)
+    mask = batch.active
+    log_prob = policy.log_prob_raw(batch.z, out.mean, out.log_std)
+    policy_loss, approx_kl, clip_frac = clipped_policy_loss(
+        log_prob, batch.log_prob, normalize_advantages(advantages, mask), mask,
+        ppo_config.clip_eps)
+    value_loss = clipped_value_loss(out.value, batch.value, returns, mask,
+                                    ppo_config.clip_eps)
+    entropy = masked_mean(policy.entropy(out.log_std), mask)
+    total = policy_loss + ppo_config.vf_coef * value_loss - ppo_config.ent_coef * entropy
+    parts = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
+             "approx_kl": approx_kl, "clip_frac": clip_frac}
+    return total, parts

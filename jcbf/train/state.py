@@ -1,0 +1,83 @@
+"""What a PPO run carries from update to update: :class:`RunnerState` (checkpointed whole),
+the rollout buffer's :class:`Transition`, running episode statistics, the optimiser."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jcbf import policies as policy
+from jcbf.config import PolicyConfig, PPOConfig
+from jcbf.model import env
+
+
+@struct.dataclass
+class EpisodeStats:
+    """Running sums of the current episode of each environment (leading axis E).
+
+    team_return [] (raw team reward), path_length [N] (m, up to reaching).
+    """
+
+    team_return: jax.Array
+    path_length: jax.Array
+
+
+@struct.dataclass
+class RunnerState:
+    """Everything one update needs and changes; checkpointed as is.
+
+    net_params, opt_state: policy parameters and Adam state (replicated);
+    env_state: EnvState with leading axis [E] (sharded over devices);
+    stats: EpisodeStats [E]; key: PRNG key; update: [] int32 updates done so far.
+    """
+
+    net_params: dict
+    opt_state: optax.OptState
+    env_state: env.EnvState
+    stats: EpisodeStats
+    key: jax.Array
+    update: jax.Array
+
+
+@struct.dataclass
+class Transition:
+    """One environment-step of the rollout buffer (leading axes [T, E] once stacked).
+
+    state: the EnvState the policy saw; z [N, 4] pre-squash action; log_prob, value,
+    reward (scaled), active (the agent acted: real and not yet reached), terminal (the
+    agent's return ends after this step) [N].
+    """
+
+    state: env.EnvState
+    z: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    active: jax.Array
+    terminal: jax.Array
+
+
+def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm),
+                       optax.adam(config.learning_rate, eps=1e-5))
+
+
+def zero_stats(num_envs: int, num_agents: int) -> EpisodeStats:
+    return EpisodeStats(team_return=jnp.zeros((num_envs,)),
+                        path_length=jnp.zeros((num_envs, num_agents)))
+
+
+def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig,
+                policy_config: PolicyConfig) -> RunnerState:
+    """Fresh policy, optimiser and E freshly reset environments."""
+    key_net, key_env, key_run = jax.random.split(key, 3)
+    del key
+    net_params = policy.init(key_net, env_params, policy_config)
+    opt_state = make_optimizer(ppo_config).init(net_params)
+    env_keys = jax.random.split(key_env, ppo_config.num_envs)
+    env_state = jax.vmap(env.reset, in_axes=(0, None))(env_keys, env_params)
+    return RunnerState(net_params=net_params, opt_state=opt_state, env_state=env_state,
+                       stats=zero_stats(ppo_config.num_envs, env_params.num_agents),
+                       key=key_run, update=jnp.zeros((), jnp.int32))

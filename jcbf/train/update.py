@@ -1,0 +1,108 @@
+"""PPO for the CBF-tuning policy: one compiled ``update`` (collect, GAE, clipped PPO, Adam).
+
+In the spirit of PureJaxRL the whole training step is one jitted function of a named
+pytree, :class:`~jcbf.train.state.RunnerState`:
+
+1. **collect** (:func:`jcbf.train.collect.collect`) -- ``lax.scan`` over ``num_steps``
+   steps of ``num_envs`` environments (``vmap`` of :func:`jcbf.model.env.step`),
+   sampling CBF parameters from the GNN policy, with auto-reset;
+2. **GAE** per agent (:func:`jcbf.train.losses.compute_gae`), with the per-agent critic
+   of :mod:`jcbf.policies.gnn`;
+3. ``epochs`` x ``minibatches`` of the clipped PPO loss (:func:`jcbf.train.losses.ppo_loss`)
+   with value and entropy terms, optimised by optax Adam with global-norm clipping.
+
+The environment axis is sharded over ``jax.devices()`` (:mod:`jcbf.train.sharding`); the
+same program runs unchanged on one device."""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from jcbf import policies as policy
+from jcbf.common.arrays import masked_mean
+from jcbf.config import PolicyConfig, PPOConfig
+from jcbf.model import env
+from jcbf.train.collect import collect, episode_summary
+from jcbf.train.losses import compute_gae, ppo_loss
+from jcbf.train.state import RunnerState, make_optimizer
+
+
+def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
+           policy_config: PolicyConfig):
+    """One PPO update: rollout, GAE, epochs x minibatches of clipped PPO + Adam.
+
+    Returns (runner, metrics) with metrics a dict of scalars (see
+    :func:`~jcbf.train.collect.episode_summary` and ppo_loss's parts, averaged over the
+    minibatches of the last epoch).
+    Jit with ppo_config and policy_config static (:data:`compiled_update`).
+    """
+    runner, transitions, episodes = collect(runner, env_params, ppo_config, policy_config)
+    last = jax.vmap(policy.apply, in_axes=(None, 0, None, None))(
+        runner.net_params, runner.env_state, env_params, policy_config)
+    advantages, returns = compute_gae(transitions.reward, transitions.value,
+                                      transitions.terminal, last.value, ppo_config.gamma,
+                                      ppo_config.gae_lambda)
+
+    batch_size = ppo_config.num_envs * ppo_config.num_steps
+    flat = lambda x: x.reshape((batch_size,) + x.shape[2:])
+    data = jax.tree.map(flat, (transitions, advantages, returns))
+    optimizer = make_optimizer(ppo_config)
+    grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
+
+    def minibatch_step(carry, minibatch):
+        net_params, opt_state = carry
+        batch, adv, ret = minibatch
+        (_, parts), grads = grad_fn(net_params, batch, adv, ret, env_params, ppo_config,
+                                    policy_config)
+        updates, opt_state = optimizer.update(grads, opt_state, net_params)
+        net_params = optax.apply_updates(net_params, updates)
+        parts["grad_norm"] = optax.tree.norm(grads)
+        return (net_params, opt_state), parts
+
+    def epoch(carry, key):
+        order = jax.random.permutation(key, batch_size)
+        shuffled = jax.tree.map(
+            lambda x: x[order].reshape((ppo_config.minibatches, -1) + x.shape[1:]), data)
+        return jax.lax.scan(minibatch_step, carry, shuffled)
+
+    key, key_epochs = jax.random.split(runner.key)
+    (net_params, opt_state), parts = jax.lax.scan(
+        epoch, (runner.net_params, runner.opt_state),
+        jax.random.split(key_epochs, ppo_config.epochs))
+    runner = runner.replace(net_params=net_params, opt_state=opt_state, key=key,
+                            update=runner.update + 1)
+    metrics = episode_summary(episodes)
+    metrics.update({k: jnp.mean(v[-1]) for k, v in parts.items()})
+    metrics["value_mean"] = masked_mean(transitions.value, transitions.active)
+    return runner, metrics
+
+
+# Not donating the runner: a checkpoint of it may still be in flight when the next
+# update starts.
+compiled_update = jax.jit(update, static_argnames=("ppo_config", "policy_config"))
+
+_EXECUTABLES: dict = {}
+
+
+def compile_update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
+                   policy_config: PolicyConfig):
+    """(executable, compile seconds) of the update for these shapes, shardings and configs.
+
+    Ahead-of-time compiled, so a call with anything else (a changed dtype, a weak type,
+    another sharding) is an error rather than a silent retrace. Executables are cached
+    per process: a resumed run in the same process (tests) does not compile again.
+    """
+    spec = lambda tree: (jax.tree.structure(tree), tuple(
+        (x.shape, x.dtype, getattr(x, "weak_type", False), getattr(x, "sharding", None))
+        for x in jax.tree.leaves(tree)))
+    cache_key = (spec(runner), spec(env_params), ppo_config, policy_config)
+    if cache_key in _EXECUTABLES:
+        return _EXECUTABLES[cache_key], 0.0
+    t0 = time.perf_counter()
+    executable = compiled_update.lower(runner, env_params, ppo_config, policy_config).compile()
+    _EXECUTABLES[cache_key] = executable
+    return executable, time.perf_counter() - t0
