@@ -15,14 +15,15 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 ## Fast test suite (what CI runs): ruff, the layering contract (import-linter), then
-## everything not marked slow, on every core (pytest-xdist, one test file per worker at a
-## time), sharing compiled programs through JAX's persistent cache in .cache/jax-tests.
+## everything not marked slow on every core (pytest-xdist; an idle worker steals tests
+## from the other), the workers and the CLI subprocesses sharing compiled programs
+## through JAX's persistent compilation cache in .cache/jax-tests.
 JAX_TEST_CACHE := $(CURDIR)/.cache/jax-tests
 test: $(STAMP)
 	$(VENV)/bin/ruff check jcbf tests experiments
 	$(VENV)/bin/lint-imports
 	mkdir -p $(JAX_TEST_CACHE)
-	JAX_COMPILATION_CACHE_DIR=$(JAX_TEST_CACHE) $(PY) -m pytest -q -m "not slow" -n auto --dist loadfile
+	JAX_COMPILATION_CACHE_DIR=$(JAX_TEST_CACHE) $(PY) -m pytest -q -m "not slow" -n auto --dist worksteal
 
 ## Long-running tests (learning, large sweeps).
 test-slow: $(STAMP)

@@ -262,6 +262,9 @@ def test_poc_script(run_dir, tmp_path, capsys):
     assert all("±" in c for r in rows for c in r[2:])
 
 
+# Each script compiles its own grid search and evaluations (about half a minute here), so
+# the fast suite runs poc's as the scripts' smoke test; `make test-slow` runs these two.
+@pytest.mark.slow
 def test_feasibility_script(run_dir, tmp_path):
     out = tmp_path / "feasibility"
     runs = tmp_path / "runs"
@@ -294,6 +297,7 @@ def test_feasibility_script(run_dir, tmp_path):
     assert all(len(r) == 3 + len(ex.TABLE_METRICS) for r in rows)
 
 
+@pytest.mark.slow
 def test_generalization_script(run_dir, tmp_path):
     out = tmp_path / "generalization"
     assert _script("generalization").main(["--quick", "--run", str(run_dir),

@@ -72,6 +72,9 @@ def scenario_file(tmp_path_factory):
     return path
 
 
+# End to end in three subprocesses (about a minute here): `make test-slow`. The fast suite
+# keeps the in-process resume test of tests/test_train.py.
+@pytest.mark.slow
 def test_sigkill_during_a_checkpoint_write_then_resume_matches_uninterrupted(
         scenario_file, tmp_path):
     straight, broken = tmp_path / "straight", tmp_path / "broken"

@@ -249,6 +249,9 @@ TWO_DEVICES = textwrap.dedent("""
 """)
 
 
+# Two compiles of the update in a subprocess with 2 forced host devices (about a minute
+# here): `make test-slow`. The fast suite keeps the sharded single-device update.
+@pytest.mark.slow
 def test_training_shards_environments_over_two_devices(tmp_path):
     script = tmp_path / "two_devices.py"
     script.write_text(TWO_DEVICES)
