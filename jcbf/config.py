@@ -34,6 +34,8 @@ NEIGHBOUR_MODELS = ("velocity", "reciprocal")
 # The collision penalty of training runs (TrainConfig); the paper's reward (and so
 # ControllerConfig's default) has none. Why: README, Training, "Reward shaping".
 TRAIN_COLLISION_PENALTY = 5.0
+# What PPO maximises (PPOConfig.objective): the team return (the paper's) or each agent's.
+OBJECTIVES = ("team", "individual")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,8 +177,22 @@ class PPOConfig:
     # Rewards are multiplied by this for learning only (logged returns are raw): it keeps
     # value targets O(1), so the critic's gradients do not dominate the clipped global norm.
     reward_scale: float = 0.1
+    # What is maximised (OBJECTIVES): "individual", each agent's own discounted return with
+    # its own critic; "team", the paper's discounted team return r = sum_i r_i (eq.
+    # expectedDiscounted) with a team critic, its advantage shared by every agent's action.
+    objective: str = "individual"
+    # The time cap is a truncation, not a terminal state (DESIGN 1): the return of a
+    # step at the cap is bootstrapped from the critic's value of the state it reached.
+    # False cuts returns at the cap, as jcbf did before (kept for the ablation).
+    bootstrap_truncation: bool = True
 
     def __post_init__(self):
+        if self.objective not in OBJECTIVES:
+            raise InputError.for_field("objective",
+                                       f"must be one of {OBJECTIVES}, got {self.objective!r}")
+        if not isinstance(self.bootstrap_truncation, bool):
+            raise InputError.for_field("bootstrap_truncation",
+                                       f"must be a bool, got {self.bootstrap_truncation!r}")
         for name in ("num_envs", "num_steps", "epochs", "minibatches"):
             value = getattr(self, name)
             check_int(name, value, 1)
@@ -225,13 +241,24 @@ class TrainConfig:
             check_int(name, getattr(self, name), 1)
         check_int("eval_episodes", self.eval_episodes, 0)
 
+    @property
+    def objective(self) -> str:
+        """What the run maximises: ``ppo.objective`` (OBJECTIVES)."""
+        return self.ppo.objective
+
+
+# PPOConfig fields added after runs were first saved, with the value that reproduces
+# those runs (a config.json without them was written when they did not exist).
+_PPO_FIELDS_ADDED = {"objective": "individual", "bootstrap_truncation": False}
+
 
 def train_config_from_dict(data: dict) -> TrainConfig:
     """Inverse of ``to_jsonable`` for TrainConfig (as read back from config.json)."""
     data = dict(data)
     controller = dict(data.pop("controller"))
     controller["solver"] = SolverConfig(**controller["solver"])
-    return TrainConfig(ppo=PPOConfig(**data.pop("ppo")),
+    ppo = {**_PPO_FIELDS_ADDED, **data.pop("ppo")}
+    return TrainConfig(ppo=PPOConfig(**ppo),
                        policy=PolicyConfig(**data.pop("policy")),
                        controller=ControllerConfig(**controller), **data)
 

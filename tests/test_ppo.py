@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -134,9 +136,10 @@ def test_rollout_auto_resets_finished_episodes(runner):
                     pos, np.asarray(transitions.state.starts[step + 1, e]))
             else:
                 assert t[step + 1, e] == t[step, e] + 1
-    # Terminal flags: every agent at an episode end; active excludes reached agents.
-    terminal = np.asarray(transitions.terminal)
-    assert np.all(terminal[done])
+    # End flags: every agent's return at an episode end; active excludes reached agents.
+    end = np.asarray(transitions.end)
+    assert np.all(end[done])
+    np.testing.assert_array_equal(np.asarray(transitions.episode_end), done)
     reached = np.asarray(transitions.state.reached)
     assert not np.any(np.asarray(transitions.active) & reached)
 
@@ -152,8 +155,7 @@ def test_loss_ignores_inactive_agent_steps(runner):
     dirty = clean.replace(z=clean.z.at[:, 1].set(7.0),
                           log_prob=clean.log_prob.at[:, 1].set(-50.0),
                           value=clean.value.at[:, 1].set(99.0))
-    grad = jax.grad(lambda p, b: train.ppo_loss(p, b, adv, ret, ENV_PARAMS, PPO_CONFIG,
-                                               POLICY_CONFIG)[0])
+    grad = jax.grad(lambda p, b: train.ppo_loss(p, b, adv, ret, PPO_CONFIG, POLICY_CONFIG)[0])
     g_clean, g_dirty = grad(runner.net_params, clean), grad(runner.net_params, dirty)
     for a, b in zip(jax.tree.leaves(g_clean), jax.tree.leaves(g_dirty), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
@@ -163,12 +165,18 @@ def _avals(tree):
     return [(x.shape, x.dtype, getattr(x, "weak_type", False)) for x in jax.tree.leaves(tree)]
 
 
-def test_update_traces_once_and_keeps_its_types(runner):
+# The critic head that each objective does not use (its gradient is exactly 0).
+UNUSED_HEADS = {"individual": ("team_hidden", "team_value"), "team": ("critic_value",)}
+
+
+@pytest.mark.parametrize("objective", ["individual", "team"])
+def test_update_traces_once_and_keeps_its_types(runner, objective):
     traces = []
+    ppo_config = dataclasses.replace(PPO_CONFIG, objective=objective)
 
     def counted(r, p):
         traces.append(1)
-        return train.update(r, p, PPO_CONFIG, POLICY_CONFIG)
+        return train.update(r, p, ppo_config, POLICY_CONFIG)
 
     step = jax.jit(counted)
     state = runner
@@ -182,10 +190,12 @@ def test_update_traces_once_and_keeps_its_types(runner):
     for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "grad_norm",
                  "infeasible_rate", "collision_rate"):
         assert np.isfinite(float(metrics[name])), name
-    moved = [not np.array_equal(a, b) for a, b in
-             zip(jax.tree.leaves(runner.net_params), jax.tree.leaves(state.net_params),
-                 strict=True)]
-    assert all(moved)
+    before = dict(jax.tree_util.tree_leaves_with_path(runner.net_params))
+    for path, after in jax.tree_util.tree_leaves_with_path(state.net_params):
+        name = jax.tree_util.keystr(path)
+        unused = any(f"'{head}'" in name for head in UNUSED_HEADS[objective])
+        moved = not np.array_equal(before[path], after)
+        assert moved != unused, f"{name}: moved={moved} for the {objective} objective"
 
 
 def test_compile_update_caches_executables(runner):

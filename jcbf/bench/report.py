@@ -109,6 +109,15 @@ def _train_lines(train_report: dict[str, Any], ref: dict[str, Any] | None) -> li
                      f"{r['minibatches']:>4}{r['agent_steps_per_update']:>16,}"
                      f"{r['seconds_per_call']:>10.3g}{_si(r['agent_steps_per_s']):>15}"
                      f"{r['compile_s']:>10.2f}{vs:>10}")
+    for r in train_report["rows"]:
+        a = r.get("arithmetic")
+        if a is not None:
+            lines.append(f"arithmetic at E = {r['num_envs']} x T = {r['num_steps']}: "
+                         f"{_si(a['update_flops']['update'])}flop per update, "
+                         f"{_si(a['achieved_flops_per_s'])}flop/s achieved vs "
+                         f"{_si(a['matmul_flops_per_s'])}flop/s for a {a['matmul_size']}^2 "
+                         f"matmul: {100 * a['share_of_matmul']:.1f} % of this machine's "
+                         "dense arithmetic")
     prof = train_report.get("profile")
     if prof is not None:
         lines.append(f"profile of one update at E = {prof['num_envs']} "

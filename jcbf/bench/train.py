@@ -8,17 +8,23 @@
   separately-jitted pieces at the update's shapes on the rollout's own states, an
   estimate by subtraction (:data:`PROFILE_METHOD`).
 * Memory: XLA's memory analysis of the compiled update and the process's peak RSS.
+* Arithmetic (:func:`arithmetic_share`): the update's flops (from its pieces) per second,
+  next to a dense matmul timed in the same process: the share of the machine that
+  training uses (:data:`ARITHMETIC_METHOD`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
 import jax
+import optax
 
 from jcbf import policies as policy
 from jcbf import train
+from jcbf.bench.costs import cost_figures
 from jcbf.bench.instances import env_params, real_agents
 from jcbf.bench.timing import (
     aot,
@@ -183,6 +189,9 @@ def bench_train(scenario: Scenario, configs, policy_config: PolicyConfig, repeat
         row, runner, update_s = bench_train_update(params, config, policy_config, repeats,
                                                    seed)
         rows.append(row)
+        progress("train: the update's flops against a dense matmul ...")
+        row["arithmetic"] = arithmetic_share(params, config, policy_config, runner,
+                                             update_s, repeats)
         if i == 0 and profile:
             progress("train: profile of the update (QP / GNN / env / PPO) ...")
             prof = profile_update(params, config, policy_config, runner, update_s, repeats)
@@ -195,3 +204,75 @@ def bench_train(scenario: Scenario, configs, policy_config: PolicyConfig, repeat
                       "is ru_maxrss, this process's peak so far when the update had run"}
     return {"scenario": scenario.name, "policy_config": to_jsonable(policy_config),
             "rows": rows, "profile": prof, "memory": memory}
+
+
+ARITHMETIC_METHOD = (
+    "update flops = num_steps x flops(one collection step) + epochs x minibatches x "
+    "flops(one minibatch: loss, gradient and Adam) + flops(the final value pass and GAE), "
+    "each from XLA's cost analysis of that piece compiled alone (XLA counts a loop body "
+    "once, so the whole update's own figure undercounts); achieved = update flops / "
+    "measured seconds per update; reference = a dense f32 matmul of MATMUL_SIZE^2 timed in "
+    "the same process (2 n^3 flops per call); share = achieved / reference.")
+MATMUL_SIZE = 2048
+
+
+def update_flops(params, ppo_config: PPOConfig, policy_config: PolicyConfig,
+                 runner) -> dict[str, float]:
+    """The flops of one PPO update, from its pieces (:data:`ARITHMETIC_METHOD`)."""
+    one_step = dataclasses.replace(ppo_config, num_steps=1)
+    collect, _ = aot(train.collect, (runner, params), ppo_config=one_step,
+                     policy_config=policy_config)
+    per_step = flops_of(collect)
+    _, transitions, _ = jax.eval_shape(
+        lambda r: train.collect(r, params, ppo_config, policy_config), runner)
+    size = ppo_config.num_envs * ppo_config.num_steps // ppo_config.minibatches
+    lead = lambda x: jax.ShapeDtypeStruct((size,) + x.shape[2:], x.dtype)
+    batch = jax.tree.map(lead, transitions.replace(state=None))
+    team = ppo_config.objective == "team"
+    adv = jax.ShapeDtypeStruct(batch.active.shape, jax.numpy.float32)
+    ret = jax.ShapeDtypeStruct(batch.team_value.shape if team else batch.value.shape,
+                               jax.numpy.float32)
+    optimizer = train.make_optimizer(ppo_config)
+
+    def minibatch(net_params, opt_state, b, a, r):
+        grads = jax.grad(lambda p: train.ppo_loss(p, b, a, r, ppo_config, policy_config)[0])(
+            net_params)
+        updates, opt_state = optimizer.update(grads, opt_state, net_params)
+        return optax.apply_updates(net_params, updates), opt_state
+
+    step, _ = aot(minibatch, (runner.net_params, runner.opt_state, batch, adv, ret))
+    per_minibatch = flops_of(step)
+    last, _ = aot(lambda r: jax.vmap(policy.apply, in_axes=(None, 0, None, None))(
+        r.net_params, r.env_state, params, policy_config), (runner,))
+    rest = flops_of(last)
+    total = (ppo_config.num_steps * per_step
+             + ppo_config.epochs * ppo_config.minibatches * per_minibatch + rest)
+    return {"collect_step": per_step, "minibatch": per_minibatch, "last_values": rest,
+            "update": total}
+
+
+def flops_of(compiled) -> float:
+    """XLA's flop count of an executable (0 when the backend gives none)."""
+    return float(cost_figures(compiled)["flops"])
+
+
+def matmul_flops_per_s(repeats: int, size: int = MATMUL_SIZE) -> float:
+    """Dense f32 ``a @ b`` of [size, size] operands: flops per second, best of repeats."""
+    key_a, key_b = jax.random.split(jax.random.PRNGKey(0))
+    a = jax.random.normal(key_a, (size, size), jax.numpy.float32)
+    b = jax.random.normal(key_b, (size, size), jax.numpy.float32)
+    compiled, _ = aot(jax.numpy.matmul, (a, b))
+    timing, _ = time_compiled(compiled, (a, b), repeats)
+    return 2.0 * size**3 / timing["seconds_per_call"]
+
+
+def arithmetic_share(params, ppo_config: PPOConfig, policy_config: PolicyConfig, runner,
+                     update_s: float, repeats: int) -> dict[str, Any]:
+    """The share of this machine's dense arithmetic that a PPO update uses."""
+    flops = update_flops(params, ppo_config, policy_config, runner)
+    achieved = flops["update"] / update_s
+    reference = matmul_flops_per_s(repeats)
+    return {"update_flops": flops, "seconds_per_update": update_s,
+            "achieved_flops_per_s": achieved, "matmul_size": MATMUL_SIZE,
+            "matmul_flops_per_s": reference, "share_of_matmul": achieved / reference,
+            "method": ARITHMETIC_METHOD}

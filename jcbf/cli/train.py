@@ -5,6 +5,8 @@
     python -m jcbf.train (--scenario NAME | --scenario-file F) --out RUN_DIR \
         [--num-envs E] [--num-steps T] [--updates U] [--seed S] [--solver exact|osqp] \
         [--checkpoint-every K] [--eval-episodes N] [--learning-rate LR] \
+        [--epochs K] [--minibatches B] [--objective team|individual] \
+        [--truncation bootstrap|cut] [--neighbour-model velocity|reciprocal] \
         [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed]
 
 writes the run folder of :mod:`jcbf.train.run_folder`. ``--resume`` continues from the
@@ -26,7 +28,15 @@ from jcbf.cli.common import cli_main
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.common.validate import check_number
-from jcbf.config import SOLVERS, TRAIN_COLLISION_PENALTY, SolverConfig, TrainConfig
+from jcbf.config import (
+    NEIGHBOUR_MODELS,
+    OBJECTIVES,
+    SOLVERS,
+    TRAIN_COLLISION_PENALTY,
+    PPOConfig,
+    SolverConfig,
+    TrainConfig,
+)
 from jcbf.evaluate import headline_means
 from jcbf.scenarios import get_scenario
 from jcbf.train import run_folder
@@ -34,7 +44,9 @@ from jcbf.train.loop import check_devices, train
 from jcbf.train.run_folder import config_differences
 
 # Library fields whose flag is not simply --field-name.
-FLAGS = {"minibatches": "--num-envs x --num-steps: PPOConfig.minibatches"}
+FLAGS = {"bootstrap_truncation": "--truncation"}
+# --truncation's choices -> PPOConfig.bootstrap_truncation.
+TRUNCATIONS = {"bootstrap": True, "cut": False}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,14 +57,31 @@ def build_parser() -> argparse.ArgumentParser:
     group.add_argument("--scenario", metavar="NAME", help="named scenario (default poc)")
     group.add_argument("--scenario-file", metavar="PATH", help="scenario JSON file")
     parser.add_argument("--out", required=True, help="run folder")
-    parser.add_argument("--num-envs", type=int, help="parallel environments E (default 64)")
-    parser.add_argument("--num-steps", type=int, help="rollout steps per update (default 128)")
+    ppo, base = PPOConfig(), TrainConfig()
+    parser.add_argument("--num-envs", type=int,
+                        help=f"parallel environments E (default {base.ppo.num_envs})")
+    parser.add_argument("--num-steps", type=int,
+                        help=f"rollout steps per update T (default {base.ppo.num_steps})")
+    parser.add_argument("--epochs", type=int, help=f"PPO epochs per update (default "
+                                                   f"{ppo.epochs})")
+    parser.add_argument("--minibatches", type=int,
+                        help=f"minibatches per epoch (default {ppo.minibatches})")
+    parser.add_argument("--objective", choices=OBJECTIVES,
+                        help="what PPO maximises: team (the paper's team return, team "
+                             "critic) or individual (each agent's return and critic; "
+                             f"default {base.objective})")
+    parser.add_argument("--truncation", choices=TRUNCATIONS,
+                        help="a return cut by the time cap: bootstrap from the critic "
+                             "(default) or cut (treated as ending)")
     parser.add_argument("--updates", type=int, help="PPO updates in total (default 150)")
     parser.add_argument("--seed", type=int, help="training seed (default 0)")
     parser.add_argument("--solver", choices=SOLVERS, help="QP solver (default exact)")
     parser.add_argument("--checkpoint-every", type=int, help="updates between checkpoints")
     parser.add_argument("--eval-episodes", type=int, help="evaluation episodes at the end")
     parser.add_argument("--learning-rate", type=float, help="Adam learning rate")
+    parser.add_argument("--neighbour-model", choices=NEIGHBOUR_MODELS,
+                        help="agent CBF rows: velocity (DESIGN, default) or reciprocal "
+                             "(half responsibility, README Safety)")
     parser.add_argument("--collision-penalty", type=float,
                         help="reward shaping per colliding agent-step (default "
                              f"{TRAIN_COLLISION_PENALTY:g}; 0 = the paper's reward)")
@@ -71,8 +100,10 @@ _FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
     "--num-envs": ("num_envs", "ppo"), "--num-steps": ("num_steps", "ppo"),
     "--learning-rate": ("learning_rate", "ppo"), "--updates": ("updates", None),
     "--seed": ("seed", None), "--checkpoint-every": ("checkpoint_every", None),
-    "--eval-episodes": ("eval_episodes", None),
+    "--eval-episodes": ("eval_episodes", None), "--epochs": ("epochs", "ppo"),
+    "--minibatches": ("minibatches", "ppo"), "--objective": ("objective", "ppo"),
 }
+
 
 
 def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
@@ -88,6 +119,10 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
     controller = base.controller
     if args.solver is not None:
         controller = dataclasses.replace(controller, solver=SolverConfig(name=args.solver))
+    if args.neighbour_model is not None:
+        controller = dataclasses.replace(controller, neighbour_model=args.neighbour_model)
+    if args.truncation is not None:
+        ppo_kw["bootstrap_truncation"] = TRUNCATIONS[args.truncation]
     if args.collision_penalty is not None:
         penalty = check_number("collision_penalty", args.collision_penalty, 0.0)
         controller = dataclasses.replace(controller, collision_penalty=penalty)

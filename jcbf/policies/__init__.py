@@ -38,6 +38,7 @@ from jcbf.policies.gnn import (
     GNNTrunk,
     PolicyOutput,
     apply,
+    apply_graph,
     init,
 )
 from jcbf.policies.online import OnlineCBF
@@ -45,7 +46,7 @@ from jcbf.policies.online import OnlineCBF
 __all__ = [
     "MLP", "NUM_CBF_PARAMS", "RANDOM_CBF_HIGH", "RANDOM_CBF_LOW", "RANDOM_CBF_PERIOD", "TINY",
     "ActorCritic", "FixedCBF", "GNNTrunk", "LocalGraph", "OnlineCBF", "PolicyOutput",
-    "RandomCBF", "apply", "check_period", "fixed_cbf_params", "component_log_prob", "entropy",
-    "from_cbf_params", "init", "local_graph", "log_det_jacobian", "log_prob",
-    "log_prob_raw", "sample", "to_cbf_params",
+    "RandomCBF", "apply", "apply_graph", "check_period", "component_log_prob", "entropy",
+    "fixed_cbf_params", "from_cbf_params", "init", "local_graph", "log_det_jacobian",
+    "log_prob", "log_prob_raw", "sample", "to_cbf_params",
 ]

@@ -18,11 +18,13 @@ Gaussian over the pre-squash variable z (last layer initialised at 1% of the LeC
 scale, so the initial mean is ~0, i.e. zeta = 1, eta = 1.5; see
 :mod:`jcbf.policies.distribution`) and a state-independent learned log_std [4] (the
 top-level ``params["log_std"]``), initialised to ``init_log_std``.
-Critic: a per-agent value [N]. The critic is *per agent and decentralised*: each agent's
-value estimates its own discounted return from its own local view. Rewards are per agent
-(DESIGN 1), so a per-agent critic matches decentralised execution and gives every agent
-its own advantage; a team-level critic would need the global state, and its advantage
-would hand every agent the other agents' reward noise. Hidden layers are LeCun-normal
+Critics (training only; the actor is all that runs on a robot): the critic trunk gives
+every agent a value of *its own* return from its own local view, ``value [N]`` (the
+``individual`` objective); pooled over the real agents, the same embeddings give
+``team_value []``, the value of the *team's* return from the whole team's state (the
+``team`` objective, the paper's eq. expectedDiscounted). A critic may be centralised
+because it is only used to compute advantages during training; the actor must stay
+decentralised because it is what each robot runs on what it senses. Hidden layers are LeCun-normal
 initialised Dense + tanh (the usual PPO choice; bounded messages keep the sums over
 neighbours of moderate size).
 """
@@ -34,6 +36,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from jcbf.common.arrays import masked_mean
 from jcbf.config import CBF_PARAM_NAMES, PolicyConfig
 from jcbf.model.env import EnvParams, EnvState
 from jcbf.policies.features import LocalGraph, local_graph
@@ -82,11 +85,13 @@ class GNNTrunk(nn.Module):
 
 @struct.dataclass
 class PolicyOutput:
-    """mean [N, 4] and log_std [N, 4] of the pre-squash Gaussian; value [N]."""
+    """mean [N, 4] and log_std [N, 4] of the pre-squash Gaussian; value [N], each agent's
+    value of its own return; team_value [], the value of the team's return."""
 
     mean: jax.Array
     log_std: jax.Array
     value: jax.Array
+    team_value: jax.Array
 
 
 class ActorCritic(nn.Module):
@@ -105,9 +110,15 @@ class ActorCritic(nn.Module):
         h_critic = GNNTrunk(self.config, name="critic")(g)
         value = nn.Dense(1, kernel_init=_hidden_init,
                          name="critic_value")(h_critic)[:, 0]
+        # The team critic (training only): the critic trunk's embeddings pooled over the
+        # real agents, so it values the whole team's state; the actor never sees it.
+        pooled = masked_mean(h_critic, node, axis=0)
+        team_value = nn.Dense(1, kernel_init=_hidden_init, name="team_value")(
+            nn.tanh(nn.Dense(self.config.hidden, kernel_init=_hidden_init,
+                             name="team_hidden")(pooled)))[0]
         return PolicyOutput(mean=jnp.where(node, mean, 0.0),
                             log_std=jnp.broadcast_to(log_std, mean.shape),
-                            value=jnp.where(g.node_mask, value, 0.0))
+                            value=jnp.where(g.node_mask, value, 0.0), team_value=team_value)
 
 
 def _placeholder_state(params: EnvParams) -> EnvState:
@@ -127,7 +138,15 @@ def init(key: jax.Array, env_params: EnvParams, config: PolicyConfig = DEFAULT_P
     return ActorCritic(config).lazy_init(key, g)
 
 
+def apply_graph(net_params, graph: LocalGraph,
+                config: PolicyConfig = DEFAULT_POLICY) -> PolicyOutput:
+    """Policy and values of ONE environment from its local graph (pure; vmap for batches).
+    Training stores the graphs of its rollout and calls this, so that the loss does not
+    rebuild any neighbourhood."""
+    return ActorCritic(config).apply(net_params, graph)
+
+
 def apply(net_params, state: EnvState, env_params: EnvParams,
           config: PolicyConfig = DEFAULT_POLICY) -> PolicyOutput:
-    """Policy and value for every agent of ONE environment (pure; vmap for batches)."""
-    return ActorCritic(config).apply(net_params, local_graph(state, env_params, config))
+    """Policy and values for every agent of ONE environment (pure; vmap for batches)."""
+    return apply_graph(net_params, local_graph(state, env_params, config), config)

@@ -19,6 +19,7 @@ from jcbf.train.losses import (
     clipped_policy_loss,
     clipped_value_loss,
     compute_gae,
+    gae_inputs,
     normalize_advantages,
     ppo_loss,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "CONFIG_FILE", "METRICS_FILE", "SCENARIO_FILE", "EpisodeStats", "RunnerState",
     "Transition", "build_runner", "check_devices", "clipped_policy_loss", "clipped_value_loss",
     "collect", "compile_update", "compiled_update", "compute_gae", "config_differences",
+    "gae_inputs",
     "env_mesh", "episode_summary", "has_checkpoints", "init_runner", "load_policy",
     "make_optimizer", "normalize_advantages", "ppo_loss", "read_run_config", "run_scenario",
     "shard_runner", "train", "update", "write_run_files", "zero_stats",

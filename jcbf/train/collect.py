@@ -20,12 +20,17 @@ from jcbf.train.state import EpisodeStats, RunnerState, Transition, zero_stats
 
 
 def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
-             policy_config: PolicyConfig):
+            policy_config: PolicyConfig):
     """num_steps steps of E environments with auto-reset.
 
+    Reaching its goal ends an agent's return, and every agent reaching ends the team's;
+    the time cap only *truncates* the episode: with ``ppo_config.bootstrap_truncation``
+    the critic values the state the last step reached (before the reset replaces it) and
+    the return is bootstrapped from that value, otherwise it is cut there.
     Returns (runner, Transition [T, E], episode summaries [T, E] dict).
     """
-    apply = jax.vmap(policy.apply, in_axes=(None, 0, None, None))
+    graphs = jax.vmap(policy.local_graph, in_axes=(0, None, None))
+    apply = jax.vmap(policy.apply_graph, in_axes=(None, 0, None))
     step = jax.vmap(env.step, in_axes=(0, 0, None))
     reset = jax.vmap(env.reset, in_axes=(0, None))
     agent_mask = env_params.agent_mask
@@ -33,13 +38,26 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     def one_step(carry, _):
         state, stats, key = carry
         key, key_action, key_reset = jax.random.split(key, 3)
-        out = apply(runner.net_params, state, env_params, policy_config)
+        graph = graphs(state, env_params, policy_config)
+        out = apply(runner.net_params, graph, policy_config)
         z = policy.sample(key_action, out.mean, out.log_std)
         log_prob = policy.log_prob_raw(z, out.mean, out.log_std)
         next_state, reward, done, info = step(state, policy.to_cbf_params(z), env_params)
 
         active = ~state.reached & agent_mask
-        terminal = next_state.reached | done[:, None]
+        end = next_state.reached | done[:, None]
+        # Cut by the time cap before it was done: the agent (the team) had not reached.
+        truncated = done[:, None] & ~next_state.reached
+        team_truncated = done & ~jnp.all(next_state.reached, axis=-1)
+        if ppo_config.bootstrap_truncation:
+            reached_out = apply(runner.net_params,
+                                graphs(next_state, env_params, policy_config), policy_config)
+            truncation_value = jnp.where(truncated, reached_out.value, 0.0)
+            team_truncation_value = jnp.where(team_truncated, reached_out.team_value, 0.0)
+        else:
+            truncation_value = jnp.zeros_like(out.value)
+            team_truncation_value = jnp.zeros_like(out.team_value)
+
         speed = jnp.linalg.norm(info["controls"], axis=-1)
         stats = EpisodeStats(
             team_return=stats.team_return + jnp.sum(reward, axis=-1),
@@ -49,6 +67,7 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         num_real = jnp.maximum(jnp.sum(agent_mask), 1)
         episode = {
             "done": done,
+            "truncated": team_truncated,
             "return": stats.team_return,
             "success": jnp.sum(next_state.reached & agent_mask, axis=-1) / num_real,
             "episode_success": jnp.all(next_state.reached, axis=-1),
@@ -67,8 +86,10 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         stats = jax.tree.map(restart, zero_stats(*stats.path_length.shape), stats)
 
         transition = Transition(
-            state=state, z=z, log_prob=log_prob, value=out.value,
-            reward=reward * ppo_config.reward_scale, active=active, terminal=terminal)
+            state=state, graph=graph, z=z, log_prob=log_prob, value=out.value,
+            team_value=out.team_value, reward=reward * ppo_config.reward_scale,
+            active=active, end=end, episode_end=done, truncation_value=truncation_value,
+            team_truncation_value=team_truncation_value)
         return (next_state, stats, key), (transition, episode)
 
     carry = (runner.env_state, runner.stats, runner.key)
@@ -91,6 +112,7 @@ def episode_summary(episodes: dict) -> dict:
         "episode_success": mean_done(episodes["episode_success"].astype(jnp.float32)),
         "spl": mean_done(episodes["spl"]),
         "episode_length": mean_done(episodes["length"].astype(jnp.float32)),
+        "truncated": mean_done(episodes["truncated"].astype(jnp.float32)),
         "infeasible_rate": jnp.sum(episodes["infeasible"])
         / jnp.maximum(jnp.sum(episodes["active"]), 1),
         "collision_rate": jnp.sum(episodes["collided"])

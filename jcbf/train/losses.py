@@ -13,7 +13,6 @@ import jax.numpy as jnp
 from jcbf import policies as policy
 from jcbf.common.arrays import masked_mean
 from jcbf.config import PolicyConfig, PPOConfig
-from jcbf.model import env
 from jcbf.train.state import Transition
 
 
@@ -71,23 +70,50 @@ def normalize_advantages(advantages, mask):
     return (advantages - mean) / (std + 1e-8)
 
 
-def ppo_loss(net_params, batch: Transition, advantages, returns, env_params: env.EnvParams,
-             ppo_config: PPOConfig, policy_config: PolicyConfig):
+def gae_inputs(transitions: Transition, objective: str, gamma: float):
+    """(rewards, values, ends) of the return that ``objective`` maximises, for
+    :func:`compute_gae`.
+
+    ``individual``: each agent's scaled reward [T, E, N], its critic's values and the end
+    of its return (reaching, or the episode's end). ``team`` (the paper's): the team
+    reward ``sum_i r_i`` [T, E] (an agent that has reached adds its reward of 0), the team
+    critic's values and the episode's end. Where the time cap truncated a return, the
+    critic's value of the state reached is added to that step's reward discounted once,
+    ``r + gamma V(s_{t+1})``, so that the cut return is bootstrapped, not treated as ending
+    (the values are 0 when bootstrapping is off, :class:`jcbf.config.PPOConfig`).
+    """
+    if objective == "team":
+        rewards = jnp.sum(transitions.reward, axis=-1)
+        return (rewards + gamma * transitions.team_truncation_value, transitions.team_value,
+                transitions.episode_end)
+    return (transitions.reward + gamma * transitions.truncation_value, transitions.value,
+            transitions.end)
+
+
+def ppo_loss(net_params, batch: Transition, advantages, returns, ppo_config: PPOConfig,
+             policy_config: PolicyConfig):
     """Clipped PPO objective on a minibatch of environment-steps (leading axis [B]).
 
-    ``policy + vf_coef * value - ent_coef * entropy``, every term averaged over the active
-    agent-steps only. Returns (total, parts) with parts = {policy_loss, value_loss,
-    entropy, approx_kl, clip_frac}.
+    advantages [B, N] (each agent's, or the team's shared by every agent); returns [B, N]
+    (``individual``) or [B] (``team``), the targets of the matching critic.
+    ``policy + vf_coef * value - ent_coef * entropy``; the policy and entropy terms are
+    averaged over the active agent-steps, the value term over the agents' (or the
+    environments') steps. The network runs on the stored local graphs. Returns (total,
+    parts) with parts = {policy_loss, value_loss, entropy, approx_kl, clip_frac}.
     """
-    out = jax.vmap(policy.apply, in_axes=(None, 0, None, None))(
-        net_params, batch.state, env_params, policy_config)
+    out = jax.vmap(policy.apply_graph, in_axes=(None, 0, None))(
+        net_params, batch.graph, policy_config)
     mask = batch.active
     log_prob = policy.log_prob_raw(batch.z, out.mean, out.log_std)
     policy_loss, approx_kl, clip_frac = clipped_policy_loss(
         log_prob, batch.log_prob, normalize_advantages(advantages, mask), mask,
         ppo_config.clip_eps)
-    value_loss = clipped_value_loss(out.value, batch.value, returns, mask,
-                                    ppo_config.clip_eps)
+    if ppo_config.objective == "team":
+        value_loss = clipped_value_loss(out.team_value, batch.team_value, returns,
+                                        jnp.any(mask, axis=-1), ppo_config.clip_eps)
+    else:
+        value_loss = clipped_value_loss(out.value, batch.value, returns, mask,
+                                        ppo_config.clip_eps)
     entropy = masked_mean(policy.entropy(out.log_std), mask)
     total = policy_loss + ppo_config.vf_coef * value_loss - ppo_config.ent_coef * entropy
     parts = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,

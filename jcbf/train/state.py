@@ -45,18 +45,29 @@ class RunnerState:
 class Transition:
     """One environment-step of the rollout buffer (leading axes [T, E] once stacked).
 
-    state: the EnvState the policy saw; z [N, 4] pre-squash action; log_prob, value,
-    reward (scaled), active (the agent acted: real and not yet reached), terminal (the
-    agent's return ends after this step) [N].
+    state: the EnvState the policy saw; graph: its local graph (what the loss needs, so
+    that no minibatch pass rebuilds a neighbourhood); z [N, 4] pre-squash action;
+    log_prob, value (each agent's critic) [N]; team_value [] (the team critic); reward
+    [N] (scaled); active [N] (the agent acted: real and not yet reached); end [N] (the
+    agent's return ends after this step: it reached its goal, or the episode ended);
+    episode_end [] (the episode ended: every agent reached, or the time cap);
+    truncation_value [N], team_truncation_value []: where the episode was cut by the time
+    cap before the agent (the team) was done, the critic's value of the state reached,
+    else 0 (:func:`jcbf.train.losses.truncated_returns_inputs` bootstraps from it).
     """
 
     state: env.EnvState
+    graph: policy.LocalGraph
     z: jax.Array
     log_prob: jax.Array
     value: jax.Array
+    team_value: jax.Array
     reward: jax.Array
     active: jax.Array
-    terminal: jax.Array
+    end: jax.Array
+    episode_end: jax.Array
+    truncation_value: jax.Array
+    team_truncation_value: jax.Array
 
 
 def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:

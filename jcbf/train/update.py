@@ -27,7 +27,7 @@ from jcbf.common.arrays import masked_mean
 from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env
 from jcbf.train.collect import collect, episode_summary
-from jcbf.train.losses import compute_gae, ppo_loss
+from jcbf.train.losses import compute_gae, gae_inputs, ppo_loss
 from jcbf.train.state import RunnerState, make_optimizer
 
 
@@ -43,21 +43,25 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
     runner, transitions, episodes = collect(runner, env_params, ppo_config, policy_config)
     last = jax.vmap(policy.apply, in_axes=(None, 0, None, None))(
         runner.net_params, runner.env_state, env_params, policy_config)
-    advantages, returns = compute_gae(transitions.reward, transitions.value,
-                                      transitions.terminal, last.value, ppo_config.gamma,
-                                      ppo_config.gae_lambda)
+    team = ppo_config.objective == "team"
+    rewards, values, ends = gae_inputs(transitions, ppo_config.objective, ppo_config.gamma)
+    advantages, returns = compute_gae(rewards, values, ends,
+                                      last.team_value if team else last.value,
+                                      ppo_config.gamma, ppo_config.gae_lambda)
+    if team:  # the team's advantage is every agent's: [T, E] -> [T, E, N]
+        advantages = jnp.broadcast_to(advantages[..., None], transitions.active.shape)
 
     batch_size = ppo_config.num_envs * ppo_config.num_steps
     flat = lambda x: x.reshape((batch_size,) + x.shape[2:])
-    data = jax.tree.map(flat, (transitions, advantages, returns))
+    # The loss reads the stored graphs; the states stay out of the shuffled minibatches.
+    data = jax.tree.map(flat, (transitions.replace(state=None), advantages, returns))
     optimizer = make_optimizer(ppo_config)
     grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
 
     def minibatch_step(carry, minibatch):
         net_params, opt_state = carry
         batch, adv, ret = minibatch
-        (_, parts), grads = grad_fn(net_params, batch, adv, ret, env_params, ppo_config,
-                                    policy_config)
+        (_, parts), grads = grad_fn(net_params, batch, adv, ret, ppo_config, policy_config)
         updates, opt_state = optimizer.update(grads, opt_state, net_params)
         net_params = optax.apply_updates(net_params, updates)
         parts["grad_norm"] = optax.tree.norm(grads)
@@ -77,7 +81,8 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
                             update=runner.update + 1)
     metrics = episode_summary(episodes)
     metrics.update({k: jnp.mean(v[-1]) for k, v in parts.items()})
-    metrics["value_mean"] = masked_mean(transitions.value, transitions.active)
+    metrics["value_mean"] = (jnp.mean(transitions.team_value) if team else
+                             masked_mean(transitions.value, transitions.active))
     return runner, metrics
 
 
