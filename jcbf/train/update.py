@@ -6,8 +6,10 @@ pytree, :class:`~jcbf.train.state.RunnerState`:
 1. **collect** (:func:`jcbf.train.collect.collect`) -- ``lax.scan`` over ``num_steps``
    steps of ``num_envs`` environments (``vmap`` of :func:`jcbf.model.env.step`),
    sampling CBF parameters from the GNN policy, with auto-reset;
-2. **GAE** per agent (:func:`jcbf.train.losses.compute_gae`), with the per-agent critic
-   of :mod:`jcbf.policies.gnn`;
+2. **GAE** of the return that ``ppo_config.objective`` maximises
+   (:func:`jcbf.train.losses.gae_inputs`, :func:`jcbf.train.losses.compute_gae`): each
+   agent's with its own critic, or the team's with the team critic of
+   :mod:`jcbf.policies.gnn`, bootstrapped where the time cap truncated it;
 3. ``epochs`` x ``minibatches`` of the clipped PPO loss (:func:`jcbf.train.losses.ppo_loss`)
    with value and entropy terms, optimised by optax Adam with global-norm clipping.
 
