@@ -55,7 +55,7 @@ from jcbf.bench.train import bench_train, check_train_inputs
 from jcbf.cli.common import Parser, cli_main
 from jcbf.common.errors import InputError
 from jcbf.common.files import write_json
-from jcbf.config import PolicyConfig, PPOConfig, SolverConfig
+from jcbf.config import OBJECTIVES, PolicyConfig, PPOConfig, SolverConfig
 
 # Library fields whose flag is not --field-name.
 FLAGS = {"num_steps": "--reference-steps", "baseline_path": "--baseline",
@@ -161,6 +161,12 @@ def _add_train(parser: argparse.ArgumentParser) -> None:
                         help="num_envs of the timed PPO updates; the first is profiled and "
                              "its memory reported (default: 64,256, i.e. the default "
                              "PPOConfig and one larger E; quick: 4 with a tiny config)")
+    parser.add_argument("--train-steps", default=None,
+                        help="num_steps T of those updates: one value for all, or one per "
+                             "--train-envs entry (default: the PPOConfig's, 128; quick 8)")
+    parser.add_argument("--train-objective", choices=OBJECTIVES, default=None,
+                        help="PPOConfig.objective of those updates (default: the "
+                             "PPOConfig's)")
     parser.add_argument("--no-profile", action="store_true",
                         help="skip the QP/GNN/env/PPO profile of the update")
 
@@ -222,10 +228,19 @@ def _resolve(args: argparse.Namespace) -> argparse.Namespace:
     if hasattr(args, "train_envs"):
         envs = _int_list(args.train_envs, "train_envs")
         base = QUICK_PPO if args.quick else PPOConfig()
+        if args.train_objective is not None:
+            base = dataclasses.replace(base, objective=args.train_objective)
+        steps = ([base.num_steps] if args.train_steps is None
+                 else _int_list(args.train_steps, "train_steps"))
+        if len(steps) not in (1, len(envs)):
+            raise InputError(f"--train-steps: give one value or one per --train-envs entry "
+                             f"({len(envs)}), got {len(steps)}")
+        steps = steps * len(envs) if len(steps) == 1 else steps
         try:
-            args.ppo_configs = [dataclasses.replace(base, num_envs=e) for e in envs]
+            args.ppo_configs = [dataclasses.replace(base, num_envs=e, num_steps=s)
+                                for e, s in zip(envs, steps, strict=True)]
         except ValueError as err:
-            raise InputError(f"--train-envs: {err}") from None
+            raise InputError(f"--train-envs/--train-steps: {err}") from None
         check_train_inputs(args.ppo_configs, args.repeats, args.seed)
     if hasattr(args, "batches"):
         args.batches, args.osqp_batches = _qp_inputs(args)
