@@ -7,7 +7,7 @@ import argparse
 import textwrap
 
 from jcbf.common.errors import InputError
-from jcbf.common.validate import SEED_LIMIT, check_int
+from jcbf.common.validate import check_int, check_seed
 from jcbf.common.validate import seed_range as _seed_range
 from jcbf.paper.scale import CPU_SCALE, QUICK_SCALE, Scale
 
@@ -83,10 +83,6 @@ def add_scale_arguments(parser: argparse.ArgumentParser, *, default_out: str,
     parser.add_argument("--no-progress", action="store_true", help="no training progress bar")
 
 
-def _positive(flag: str, value) -> int:
-    return check_int(flag, value, 1)
-
-
 def resolve_scale(args: argparse.Namespace) -> Scale:
     """The Scale of parsed :func:`add_scale_arguments` flags: the --quick or CPU defaults,
     overridden by every flag given; validated (InputError naming the flag)."""
@@ -95,18 +91,17 @@ def resolve_scale(args: argparse.Namespace) -> Scale:
     for flag, name in (("--updates", "updates"), ("--num-envs", "num_envs"),
                        ("--num-steps", "num_steps"), ("--seeds", "seeds")):
         value = getattr(args, name, None)
-        values[name] = getattr(base, name) if value is None else _positive(flag, value)
+        values[name] = getattr(base, name) if value is None else check_int(flag, value, 1)
     grid = getattr(args, "grid", None)
     if grid is None:
         values["grid"] = base.grid
     else:
-        values["grid"] = (_positive("--grid (zeta count)", grid[0]),
-                          _positive("--grid (eta count)", grid[1]))
+        values["grid"] = (check_int("--grid (zeta count)", grid[0], 1),
+                          check_int("--grid (eta count)", grid[1], 1))
     max_steps = getattr(args, "max_steps", None)
-    values["max_steps"] = base.max_steps if max_steps is None else _positive("--max-steps",
-                                                                             max_steps)
-    if not 0 <= getattr(args, "seed", 0) < SEED_LIMIT:
-        raise InputError(f"--seed must be in [0, 2**32), got {args.seed}")
+    values["max_steps"] = (base.max_steps if max_steps is None
+                           else check_int("--max-steps", max_steps, 1))
+    check_seed("--seed", getattr(args, "seed", 0))
     return Scale(**values)
 
 

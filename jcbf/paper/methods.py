@@ -29,8 +29,6 @@ from jcbf.rollout.scan import Trajectory, to_record
 from jcbf.scenarios import Scenario
 from jcbf.sweep import SweepResult, run_sweep
 
-DEFAULT_CONTROLLER = ControllerConfig()
-
 
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
@@ -86,7 +84,7 @@ def evaluate_online(policy: TrainedPolicy, scenario: Scenario, seeds: Sequence[i
 
 
 def evaluate_fixed(scenario: Scenario, cbf_params: Mapping[str, Sequence[float]],
-                   seeds: Sequence[int], controller: ControllerConfig = DEFAULT_CONTROLLER,
+                   seeds: Sequence[int], controller: ControllerConfig = ControllerConfig(),
                    max_steps: int | None = None) -> dict[str, Evaluation]:
     """Fixed CBFs, method name -> (zeta_a, zeta_o, eta_a, eta_o), on `seeds`: all of them
     in one compiled call (:func:`jcbf.sweep.run_sweep` on those parameter sets)."""
@@ -111,7 +109,7 @@ def evaluation_from_sweep(result: SweepResult, index: int,
 
 
 def evaluate_random(scenario: Scenario, seeds: Sequence[int],
-                    controller: ControllerConfig = DEFAULT_CONTROLLER,
+                    controller: ControllerConfig = ControllerConfig(),
                     max_steps: int | None = None, method: str = "random") -> Evaluation:
     """The random-CBF baseline on `seeds` (:func:`jcbf.rollout.random_episodes`)."""
     seeds = tuple(int(s) for s in seeds)

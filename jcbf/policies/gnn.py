@@ -43,8 +43,6 @@ from jcbf.policies.features import LocalGraph, local_graph
 
 NUM_CBF_PARAMS = len(CBF_PARAM_NAMES)
 
-DEFAULT_POLICY = PolicyConfig()
-
 _hidden_init = nn.initializers.lecun_normal()
 # The actor head: 1% of LeCun scale, so the initial mean of z is ~0 (theta ~ (1, 1, 1.5, 1.5)).
 _small_init = nn.initializers.variance_scaling(1e-4, "fan_in", "truncated_normal")
@@ -130,7 +128,7 @@ def _placeholder_state(params: EnvParams) -> EnvState:
                     done=jnp.zeros((), bool))
 
 
-def init(key: jax.Array, env_params: EnvParams, config: PolicyConfig = DEFAULT_POLICY):
+def init(key: jax.Array, env_params: EnvParams, config: PolicyConfig = PolicyConfig()):
     """Network parameters (a flax variables dict) for environments shaped like env_params."""
     # Only the shapes of the graph matter: lazy_init traces the forward pass abstractly
     # and runs just the initialisers (no eager forward pass, far fewer small compiles).
@@ -139,7 +137,7 @@ def init(key: jax.Array, env_params: EnvParams, config: PolicyConfig = DEFAULT_P
 
 
 def apply_graph(net_params, graph: LocalGraph,
-                config: PolicyConfig = DEFAULT_POLICY) -> PolicyOutput:
+                config: PolicyConfig = PolicyConfig()) -> PolicyOutput:
     """Policy and values of ONE environment from its local graph (pure; vmap for batches).
     Training stores the graphs of its rollout and calls this, so that the loss does not
     rebuild any neighbourhood."""
@@ -147,6 +145,6 @@ def apply_graph(net_params, graph: LocalGraph,
 
 
 def apply(net_params, state: EnvState, env_params: EnvParams,
-          config: PolicyConfig = DEFAULT_POLICY) -> PolicyOutput:
+          config: PolicyConfig = PolicyConfig()) -> PolicyOutput:
     """Policy and values for every agent of ONE environment (pure; vmap for batches)."""
     return apply_graph(net_params, local_graph(state, env_params, config), config)

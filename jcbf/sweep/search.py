@@ -37,7 +37,6 @@ from jcbf.rollout.scan import Trajectory, episode_keys, random_policy_keys
 from jcbf.scenarios import Scenario
 
 Log = Callable[[str], None]
-DEFAULT_CONTROLLER = ControllerConfig()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +125,7 @@ def _episodes(scenario, seeds, config, max_steps):
 
 
 def run_sweep(scenario: Scenario, grid, seeds: Sequence[int],
-              config: ControllerConfig = DEFAULT_CONTROLLER, max_steps: int | None = None,
+              config: ControllerConfig = ControllerConfig(), max_steps: int | None = None,
               *, log: Log | None = None) -> SweepResult:
     """Play every parameter set of `grid` [P, 4] on every seed, in one compiled call.
 
@@ -150,7 +149,7 @@ def run_sweep(scenario: Scenario, grid, seeds: Sequence[int],
 
 
 def run_random_baseline(scenario: Scenario, seeds: Sequence[int],
-                        config: ControllerConfig = DEFAULT_CONTROLLER,
+                        config: ControllerConfig = ControllerConfig(),
                         max_steps: int | None = None, period: int = RANDOM_CBF_PERIOD,
                         *, log: Log | None = None) -> RandomResult:
     """The random-CBF baseline on `seeds`: the same layouts as :func:`run_sweep`, policy
