@@ -356,3 +356,39 @@ def test_every_script_trains_at_quick_scale(tmp_path):
     assert len(rows) == 3 + 2 * 3 + 3 and "Not run" not in text
     assert _json(tmp_path / "feasibility" / "cross" / "run" / "config.json")["scenario"] == \
         "cross"
+
+
+def test_ablation_rows_change_one_field_each():
+    """Every ablation row differs from the base config in exactly the field it names."""
+    ablation = _script("ablation")
+    base = ablation.row_config("poc", "base", 0, 10)
+    assert (base.ppo.objective, base.ppo.bootstrap_truncation) == ("team", True)
+    assert base.ppo.num_envs * base.ppo.num_steps == 8192
+    assert base.controller.collision_penalty == 5.0
+    expected = {"individual": ["ppo.objective"], "cut": ["ppo.bootstrap_truncation"],
+                "e64": ["ppo.num_envs", "ppo.num_steps"],
+                "penalty0": ["controller.collision_penalty"],
+                "reciprocal": ["controller.neighbour_model"]}
+    for row, fields in expected.items():
+        config = ablation.row_config("poc", row, 0, 10)
+        changed = [f"{part}.{f.name}" for part in ("ppo", "controller")
+                   for f in dataclasses.fields(getattr(base, part))
+                   if getattr(getattr(base, part), f.name)
+                   != getattr(getattr(config, part), f.name)]
+        assert changed == fields, row
+        # equal env-steps per update in every row
+        assert config.ppo.num_envs * config.ppo.num_steps == 8192
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--rows", "base,nope"], "unknown row 'nope'"),
+    (["--scenarios", "nope"], "unknown scenario"),
+    (["--train-seeds", "x"], "--train-seeds"),
+    (["--updates", "0"], "--updates"),
+])
+def test_ablation_refuses_bad_input(argv, message, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert _script("ablation").main(["--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and len(err.splitlines()) == 1
+    assert not (out / "results.json").exists()

@@ -200,6 +200,17 @@ def test_agent_agent_collisions_at_known_steps():
     assert got["min_clearance"] == pytest.approx(0.2 - 0.3, abs=1e-6)
 
 
+def test_deep_collisions_count_only_overlaps_beyond_a_millimetre():
+    # Radii 0.15 + 0.15: distances 0.2995 (0.5 mm deep), 0.2985 (1.5 mm), 0.25 (50 mm),
+    # 0.3 (touching) and 0.31 (clear) at t = 0..4.
+    x1 = np.array([0.2995, 0.2985, 0.25, 0.3, 0.31])
+    positions = np.zeros((5, 2, 2))
+    positions[:, 1, 0] = x1
+    got = metrics(episode(positions, [[0.0, 0.0], [1.0, 0.0]]))
+    assert got["collisions"] == 3.0
+    assert got["deep_collisions"] == 2.0
+
+
 def test_agent_obstacle_collisions_at_known_steps():
     # Obstacle (r = 0.5) at (0, -0.61): agent 0 is 0.61 < 0.65 away at all 6 times; agent 1
     # collides only at x = 0.2 (distance sqrt(0.04 + 0.3721) = 0.642); at x = 0.25 it is

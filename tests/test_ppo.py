@@ -122,6 +122,19 @@ def runner():
 _jit_rollout = jax.jit(train.collect, static_argnames=("ppo_config", "policy_config"))
 
 
+def test_initial_clocks_are_staggered_over_the_episode():
+    """Fresh environments start at random steps in [0, max_steps) (not in lock-step), so
+    their episodes end at different updates; positions are those of a fresh reset."""
+    params = env.make_env_params(SCENARIO, ControllerConfig(), max_steps=100)
+    config = dataclasses.replace(PPO_CONFIG, num_envs=64)
+    fresh = train.init_runner(jax.random.PRNGKey(5), params, config, POLICY_CONFIG)
+    clocks = np.asarray(fresh.env_state.t)
+    assert clocks.shape == (64,) and clocks.min() >= 0 and clocks.max() < 100
+    assert len(np.unique(clocks)) > 32  # 64 uniform draws from 100 values
+    np.testing.assert_array_equal(np.asarray(fresh.env_state.positions),
+                                  np.asarray(fresh.env_state.starts))
+
+
 def test_rollout_auto_resets_finished_episodes(runner):
     _, transitions, episodes = _jit_rollout(runner, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
     t = np.asarray(transitions.state.t)  # [T, E]: the step count the policy saw

@@ -99,7 +99,7 @@ def evaluate_random_and_write(env_params: env.EnvParams, seeds, out_dir: Path,
 
 # The metrics a CLI prints on its last line (the full set is in eval.json).
 HEADLINE_METRICS = ("episode_success", "success", "spl", "pct_speed", "infeasible_rate",
-                    "collisions")
+                    "collisions", "deep_collisions")
 
 
 def headline_means(summary: dict) -> dict[str, float]:

@@ -33,11 +33,16 @@ METRIC_KEYS: tuple[str, ...] = (
     "spl",
     "pct_speed",
     "collisions",
+    "deep_collisions",
     "min_clearance",
     "infeasible_rate",
     "steps_to_goal",
     "path_length",
 )
+
+# A collision counts as deep when the disks overlap by more than this (m): shallower
+# overlaps are the integration error of a discrete step at the CBF boundary.
+DEEP_COLLISION_DEPTH = 1e-3
 
 # Returned as min_clearance when there is no pair to measure (one agent, no obstacles):
 # a large finite number keeps means and JSON finite where +inf would not.
@@ -101,6 +106,8 @@ def episode_metrics(
           of ||u_i(t)|| / (sqrt(2) u_max); agents without such steps are left out; 0 if none.
         collisions: number of (time t in 0..T_real, pair) with agent-agent distance
           < R_i + R_j (i < j) or agent-obstacle distance < R_i + R_l.
+        deep_collisions: the same count for overlaps deeper than
+          :data:`DEEP_COLLISION_DEPTH` (distance < radii - 1 mm).
         min_clearance: smallest pair distance minus the sum of radii over those times;
           :data:`NO_PAIR_CLEARANCE` when there are no pairs.
         infeasible_rate: fraction of valid agent-steps, among agents not yet reached at t,
@@ -165,7 +172,10 @@ def episode_metrics(
         - (agent_radii[:, None] + obstacle_radii[None, :])[None]
     )  # [T+1, N, M]
     ao_valid = time_valid[:, None, None] & (agent_mask[:, None] & obstacle_mask[None, :])[None]
-    collisions = jnp.sum(aa_valid & (aa_gap < 0)) + jnp.sum(ao_valid & (ao_gap < 0))
+    count_below = lambda depth: (jnp.sum(aa_valid & (aa_gap < -depth))
+                                 + jnp.sum(ao_valid & (ao_gap < -depth)))
+    collisions = count_below(0.0)
+    deep_collisions = count_below(DEEP_COLLISION_DEPTH)
     big = jnp.float32(NO_PAIR_CLEARANCE)
     min_clearance = jnp.minimum(
         jnp.min(jnp.where(aa_valid, aa_gap, big), initial=big),
@@ -182,6 +192,7 @@ def episode_metrics(
         "spl": spl,
         "pct_speed": pct_speed,
         "collisions": collisions,
+        "deep_collisions": deep_collisions,
         "min_clearance": min_clearance,
         "infeasible_rate": infeasible_rate,
         "steps_to_goal": steps_to_goal,

@@ -61,12 +61,15 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         speed = jnp.linalg.norm(info["controls"], axis=-1)
         stats = EpisodeStats(
             team_return=stats.team_return + jnp.sum(reward, axis=-1),
-            path_length=stats.path_length + jnp.where(active, speed * env_params.dt, 0.0))
+            path_length=stats.path_length + jnp.where(active, speed * env_params.dt, 0.0),
+            whole=stats.whole)
         start_dist = jnp.linalg.norm(next_state.goals - next_state.starts, axis=-1)
         spl_agent = spl_per_agent(start_dist, stats.path_length, next_state.reached)
         num_real = jnp.maximum(jnp.sum(agent_mask), 1)
         episode = {
             "done": done,
+            # The summaries count whole episodes only, not the staggered first ones.
+            "counted": done & stats.whole,
             "truncated": team_truncated,
             "return": stats.team_return,
             "success": jnp.sum(next_state.reached & agent_mask, axis=-1) / num_real,
@@ -83,7 +86,7 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         restart = lambda new, old: jnp.where(
             done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
         next_state = jax.tree.map(restart, fresh, next_state)
-        stats = jax.tree.map(restart, zero_stats(*stats.path_length.shape), stats)
+        stats = jax.tree.map(restart, zero_stats(*stats.path_length.shape, whole=True), stats)
 
         transition = Transition(
             state=state, graph=graph, z=z, log_prob=log_prob, value=out.value,
@@ -100,8 +103,9 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
 
 
 def episode_summary(episodes: dict) -> dict:
-    """Means over the episodes that ended during the rollout (NaN when none did)."""
-    done = episodes["done"]
+    """Means over the whole episodes that ended during the rollout (NaN when none did;
+    an environment's first episode, cut short by the staggered start, is left out)."""
+    done = episodes["counted"]
     count = jnp.sum(done)
     mean_done = lambda x: jnp.where(count > 0, jnp.sum(jnp.where(done, x, 0.0)) / count,
                                     jnp.nan)

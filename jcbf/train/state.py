@@ -17,11 +17,14 @@ from jcbf.model import env
 class EpisodeStats:
     """Running sums of the current episode of each environment (leading axis E).
 
-    team_return [] (raw team reward), path_length [N] (m, up to reaching).
+    team_return [] (raw team reward), path_length [N] (m, up to reaching); whole [] bool:
+    the episode started at step 0 (False for the first, staggered episode of each
+    environment, which :func:`init_runner` cuts short; the logs leave those out).
     """
 
     team_return: jax.Array
     path_length: jax.Array
+    whole: jax.Array
 
 
 @struct.dataclass
@@ -75,20 +78,32 @@ def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
                        optax.adam(config.learning_rate, eps=1e-5))
 
 
-def zero_stats(num_envs: int, num_agents: int) -> EpisodeStats:
+def zero_stats(num_envs: int, num_agents: int, whole: bool = True) -> EpisodeStats:
     return EpisodeStats(team_return=jnp.zeros((num_envs,)),
-                        path_length=jnp.zeros((num_envs, num_agents)))
+                        path_length=jnp.zeros((num_envs, num_agents)),
+                        whole=jnp.full((num_envs,), whole))
 
 
 def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig,
                 policy_config: PolicyConfig) -> RunnerState:
-    """Fresh policy, optimiser and E freshly reset environments."""
-    key_net, key_env, key_run = jax.random.split(key, 3)
+    """Fresh policy, optimiser and E freshly reset environments, their clocks staggered.
+
+    Each environment's step counter starts uniformly in [0, max_steps), so its first
+    episode is cut short by a random amount. Without this, E environments reset together
+    would time out together, and with T much shorter than an episode every update would see
+    the same phase of every episode (only starts for many updates, then only time-outs).
+    The cut is a truncation, bootstrapped like any other, and the policy has no clock input.
+    """
+    key_net, key_env, key_clock, key_run = jax.random.split(key, 4)
     del key
     net_params = policy.init(key_net, env_params, policy_config)
     opt_state = make_optimizer(ppo_config).init(net_params)
     env_keys = jax.random.split(key_env, ppo_config.num_envs)
     env_state = jax.vmap(env.reset, in_axes=(0, None))(env_keys, env_params)
+    clocks = jax.random.randint(key_clock, (ppo_config.num_envs,), 0, env_params.max_steps,
+                                dtype=env_state.t.dtype)
+    env_state = env_state.replace(t=clocks)
     return RunnerState(net_params=net_params, opt_state=opt_state, env_state=env_state,
-                       stats=zero_stats(ppo_config.num_envs, env_params.num_agents),
+                       stats=zero_stats(ppo_config.num_envs, env_params.num_agents,
+                                        whole=False),
                        key=key_run, update=jnp.zeros((), jnp.int32))
