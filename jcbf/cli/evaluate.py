@@ -5,7 +5,7 @@ scenario.
 
     python -m jcbf.evaluate [--policy online|random] [--checkpoint RUN_DIR] \
         (--scenario NAME | --scenario-file F) [--episodes 20] [--first-seed 0] [--step K] \
-        [--stochastic] [--solver exact|osqp] [--figures 3] --out DIR
+        [--stochastic] [--solver exact|osqp] [--figures 3] [--html] --out DIR
 
 ``--policy online`` (the default) needs ``--checkpoint``; ``--policy random`` needs no
 checkpoint, and with one takes only the run's controller settings (solver, reward
@@ -56,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--solver", choices=SOLVERS, default=None,
                         help="QP solver (default: the one the run was trained with)")
     parser.add_argument("--figures", type=int, default=3, help="episodes to draw (>= 0)")
+    parser.add_argument("--html", action="store_true",
+                        help="also write each episode's HTML viewer (episode_SSS.html) "
+                             "beside its rollout file")
     parser.add_argument("--out", required=True, help="output folder")
     return parser
 
@@ -94,14 +97,14 @@ def main(argv: list[str] | None = None) -> int:
         result = evaluate.evaluate_and_write(
             net_params, policy_config, env_params, seeds, out_dir,
             meta={**meta, "step": step, "controller": to_jsonable(config)},
-            deterministic=not args.stochastic, figures=args.figures)
+            deterministic=not args.stochastic, figures=args.figures, html=args.html)
     else:
         step = None
         config = _controller(run_dir, args.solver)
         env_params = env.make_env_params(scenario, config)
         result = evaluate.evaluate_random_and_write(
             env_params, seeds, out_dir, meta={**meta, "controller": to_jsonable(config)},
-            figures=args.figures)
+            figures=args.figures, html=args.html)
     summary = evaluate.headline_means(result["metrics"])
     summary.update(out=str(out_dir), step=step, episodes=args.episodes, policy=args.policy,
                    wall_s=result["wall_s"])

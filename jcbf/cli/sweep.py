@@ -4,7 +4,7 @@
 
     python -m jcbf.sweep (--scenario NAME | --scenario-file F) [--zeta-range 0.1 10] \
         [--eta-range 1 2] [--grid 10 10] [--seeds 20] [--first-seed 0] \
-        [--solver exact|osqp] [--max-steps N] [--random-baseline] --out DIR
+        [--solver exact|osqp] [--max-steps N] [--random-baseline] [--html] --out DIR
 
 writes, in DIR, what :mod:`jcbf.sweep.outputs` describes, plus ``config.json``; progress
 goes to stderr, and one JSON line (best combination, timings, output paths) last on
@@ -32,6 +32,7 @@ from jcbf.sweep import (
     GRID_ORDER,
     OUTPUT_FILES,
     RANDOM_FILE,
+    VIEWER_FILE,
     grid_axes,
     parameter_grid,
     run_random_baseline,
@@ -74,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also play the random-CBF baseline (parameters redrawn every "
                              f"{RANDOM_CBF_PERIOD} steps) on the same seeds: "
                              f"{RANDOM_FILE}")
+    parser.add_argument("--html", action="store_true",
+                        help=f"also write the best rollout's HTML viewer ({VIEWER_FILE})")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
     return parser
 
@@ -119,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
          f"run {result.run_s:.1f} s")
     entries, best = write_sweep(result, out, scenario_name=scenario.name, zetas=zetas,
                                 etas=etas, zeta_range=args.zeta_range,
-                                eta_range=args.eta_range, solver=args.solver)
+                                eta_range=args.eta_range, solver=args.solver,
+                                html=args.html)
 
     printed = {
         "best": {k: entries[best][k] for k in ("index", "zeta", "eta", "cbf_params")},
@@ -130,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
         "episodes": episodes,
         "outputs": {name: str(path) for name, path in paths.items()},
     }
+    if args.html:
+        printed["outputs"]["best_viewer"] = str(out / VIEWER_FILE)
     if args.random_baseline:
         rand = run_random_baseline(scenario, seeds, config, args.max_steps, log=_log)
         random_path = out / RANDOM_FILE

@@ -12,6 +12,8 @@ any size, not only the one it was trained on. The random-CBF baseline
                            provenance
     episode_SSS.npz        one rollout file per episode (DESIGN 4)
     episode_SSS.png        trajectories and CBF-parameter traces (the first few episodes)
+    episode_SSS.html       with ``html=True``: the episode's self-contained viewer
+                           (:func:`jcbf.plot.write_viewer`)
 
 The command line is :mod:`jcbf.cli.evaluate`; a trained run is read back by
 :func:`jcbf.train.run_folder.load_policy`.
@@ -27,7 +29,7 @@ import jax
 from jcbf.common.files import write_json
 from jcbf.config import PolicyConfig
 from jcbf.model import env
-from jcbf.plot import plot_rollout
+from jcbf.plot import plot_rollout, write_viewer
 from jcbf.policies import RANDOM_CBF_PERIOD
 from jcbf.rollout import metrics, records
 from jcbf.rollout.runner import online_episodes, random_episodes
@@ -38,12 +40,13 @@ EVAL_FILE = "eval.json"
 
 def write_evaluation(trajs, per_episode, env_params: env.EnvParams, seeds, out_dir: Path,
                      meta: dict | None = None, figures: int = 3,
-                     wall_s: float | None = None) -> dict:
+                     wall_s: float | None = None, html: bool = False) -> dict:
     """Write a batch of episodes (Trajectory [S], metrics dict of [S]) into out_dir.
 
     eval.json (meta, seeds, wall_s, mean/std of every metric, per-episode metrics), one
-    rollout file per episode (``episode_SSS.npz``) and figures of the first `figures`
-    episodes (``episode_SSS.png``). Returns the eval.json content.
+    rollout file per episode (``episode_SSS.npz``), with `html` its viewer beside it
+    (``episode_SSS.html``), and figures of the first `figures` episodes
+    (``episode_SSS.png``). Returns the eval.json content.
     """
     seeds = [int(s) for s in seeds]
     out_dir = Path(out_dir)
@@ -52,6 +55,9 @@ def write_evaluation(trajs, per_episode, env_params: env.EnvParams, seeds, out_d
         traj = jax.tree.map(lambda x, e=e: x[e], trajs)
         record = to_record(traj, env_params)
         records.save_rollout(out_dir / f"episode_{seed:03d}.npz", record)
+        if html:
+            write_viewer(record, out_dir / f"episode_{seed:03d}.html",
+                         labels=[f"seed {seed}"])
         if e < figures:
             plot_rollout(record, out_dir / f"episode_{seed:03d}.png",
                               title=f"seed {seed}: success {per_episode['success'][e]:.2f}, "
@@ -69,9 +75,11 @@ def write_evaluation(trajs, per_episode, env_params: env.EnvParams, seeds, out_d
 
 def evaluate_and_write(net_params, policy_config: PolicyConfig, env_params: env.EnvParams,
                        seeds, out_dir: Path, meta: dict | None = None,
-                       deterministic: bool = True, figures: int = 3) -> dict:
+                       deterministic: bool = True, figures: int = 3,
+                       html: bool = False) -> dict:
     """Run the trained policy's episodes and write eval.json (policy "online"), the
-    rollout files and figures into out_dir (:func:`write_evaluation`)."""
+    rollout files (and their viewers, with `html`) and figures into out_dir
+    (:func:`write_evaluation`)."""
     seeds = [int(s) for s in seeds]
     t0 = time.perf_counter()
     trajs, per_episode = jax.block_until_ready(
@@ -79,12 +87,12 @@ def evaluate_and_write(net_params, policy_config: PolicyConfig, env_params: env.
     seconds = time.perf_counter() - t0
     meta = {**(meta or {}), "policy": "online", "deterministic": deterministic}
     return write_evaluation(trajs, per_episode, env_params, seeds, out_dir, meta, figures,
-                            seconds)
+                            seconds, html=html)
 
 
 def evaluate_random_and_write(env_params: env.EnvParams, seeds, out_dir: Path,
                               meta: dict | None = None, figures: int = 3,
-                              period: int = RANDOM_CBF_PERIOD) -> dict:
+                              period: int = RANDOM_CBF_PERIOD, html: bool = False) -> dict:
     """The random-CBF baseline's episodes (:func:`jcbf.rollout.random_episodes`), written like
     :func:`evaluate_and_write`; eval.json records policy "random", period and policy_key."""
     seeds = [int(s) for s in seeds]
@@ -94,7 +102,7 @@ def evaluate_random_and_write(env_params: env.EnvParams, seeds, out_dir: Path,
     meta = {**(meta or {}), "policy": "random", "period": period,
             "policy_key": "jax.random.fold_in(jax.random.PRNGKey(seed), 1)"}
     return write_evaluation(trajs, per_episode, env_params, seeds, out_dir, meta, figures,
-                            seconds)
+                            seconds, html=html)
 
 
 # The metrics a CLI prints on its last line (the full set is in eval.json).

@@ -12,7 +12,13 @@
 * :mod:`~jcbf.plot.heatmap`: :func:`plot_sweep_heatmap`, success and SPL over the grid
   search's (zeta, eta) grid;
 * :mod:`~jcbf.plot.bars`: :func:`plot_metric_bars`, mean ± std metrics of several
-  methods (Fig. 5b).
+  methods (Fig. 5b);
+* :mod:`~jcbf.plot.animate`: :func:`animate_rollout`, a rollout as a GIF or MP4
+  (:class:`RolloutAnimation` draws its frames);
+* :mod:`~jcbf.plot.html`: :func:`write_viewer`, a rollout (or two side by side) as one
+  self-contained HTML page with a canvas player (template ``viewer.html``);
+* :mod:`~jcbf.plot.playback`: what those two share (the steps shown, infeasible and
+  overlapping agents per step).
 
 Figures are drawn on a bare :class:`matplotlib.figure.Figure` with an Agg canvas rather
 than through pyplot, so importing this package changes no global backend state and
@@ -20,18 +26,24 @@ nothing ever opens a window. The command line, ``python -m jcbf.plot``, is
 :mod:`jcbf.cli.plot`.
 """
 
+from jcbf.plot.animate import RolloutAnimation, animate_rollout
 from jcbf.plot.bars import plot_metric_bars
 from jcbf.plot.curves import plot_learning_curve
 from jcbf.plot.heatmap import plot_sweep_heatmap
+from jcbf.plot.html import viewer_html, write_viewer
 from jcbf.plot.layout import plot_scenario
 from jcbf.plot.rollout import plot_rollout
 from jcbf.plot.traces import plot_agent_trace
 
 __all__ = [
+    "RolloutAnimation",
+    "animate_rollout",
     "plot_agent_trace",
     "plot_learning_curve",
     "plot_metric_bars",
     "plot_rollout",
     "plot_scenario",
     "plot_sweep_heatmap",
+    "viewer_html",
+    "write_viewer",
 ]

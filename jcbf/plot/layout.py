@@ -28,15 +28,19 @@ from jcbf.plot.style import (
 )
 
 
-def draw_layout(ax, starts, goals, obstacles, agent_radii, obstacle_radii, colors=None):
+def draw_layout(ax, starts, goals, obstacles, agent_radii, obstacle_radii, colors=None,
+                labels: bool = True):
     """Obstacles (grey disks), starts (green circles of the agent radius), goals (blue
-    squares) and agent index labels, all in metres, on equal axes."""
+    squares) and agent index labels at the starts (unless `labels` is False), all in
+    metres, on equal axes."""
     for centre, radius in zip(obstacles, obstacle_radii, strict=True):
         ax.add_patch(Circle(centre, radius, facecolor=OBSTACLE_COLOR, edgecolor="0.35", zorder=1))
     for i, (start, radius) in enumerate(zip(starts, agent_radii, strict=True)):
         ax.add_patch(
             Circle(start, radius, facecolor="none", edgecolor=START_COLOR, linewidth=1.5, zorder=3)
         )
+        if not labels:
+            continue
         label_color = "black" if colors is None else colors[i]
         # Up and right of the disk, so the label never sits on the path's first segment.
         ax.text(

@@ -4,7 +4,9 @@
   agent's CBF-parameter traces (Fig. 2b-c), from a DESIGN-4 rollout record;
 * :func:`record_arrays` and :func:`active_params`: a checked record as NumPy arrays, and
   its parameters with the steps after an agent reached its goal blanked out (also used by
-  :func:`jcbf.plot.traces.plot_agent_trace`).
+  :func:`jcbf.plot.traces.plot_agent_trace`);
+* :func:`draw_param_traces`: every agent's parameter traces on two axes (also used by
+  the animation, :mod:`jcbf.plot.animate`).
 """
 
 from __future__ import annotations
@@ -106,13 +108,24 @@ def plot_rollout(
     ax_traj.legend(handles=handles, loc="best", fontsize=8, framealpha=0.8)
     ax_traj.set_title(title if title is not None else f"rollout: {n} agents, {t_max} steps")
 
-    # CBF parameter traces: agent-side parameter solid, obstacle-side dashed.
-    traced = active_params(record)
+    draw_param_traces(ax_zeta, ax_eta, record, colors)
+    return save_png(fig, out_path)
+
+
+def draw_param_traces(ax_zeta, ax_eta, record: Mapping[str, np.ndarray], colors,
+                      legend_size: float = 7, lw: float = 1.4) -> None:
+    """Every agent's CBF parameters of a checked record on the axes of
+    :func:`~jcbf.plot.style.setup_param_axes`: zeta_a and eta_a solid, zeta_o and eta_o
+    dashed, in the agent's colour, stopping once the agent reached its goal; a legend
+    outside each axis (font size `legend_size`)."""
+    traced = active_params(record)  # [T, N, 4]
+    t_max, n, _ = traced.shape
+    times = np.arange(t_max, dtype=float)
     idx = {name: k for k, name in enumerate(CBF_PARAM_NAMES)}
     for ax, (agent_key, obstacle_key) in zip((ax_zeta, ax_eta), PARAM_PAIRS, strict=True):
         for i in range(n):
-            ax.plot(times, traced[:, i, idx[agent_key]], color=colors[i], ls="-", lw=1.4)
-            ax.plot(times, traced[:, i, idx[obstacle_key]], color=colors[i], ls="--", lw=1.4)
+            ax.plot(times, traced[:, i, idx[agent_key]], color=colors[i], ls="-", lw=lw)
+            ax.plot(times, traced[:, i, idx[obstacle_key]], color=colors[i], ls="--", lw=lw)
         style = [
             Line2D([], [], color="0.2", ls="-", label=param_label(agent_key)),
             Line2D([], [], color="0.2", ls="--", label=param_label(obstacle_key)),
@@ -122,8 +135,8 @@ def plot_rollout(
         if n > shown:
             agents.append(Line2D([], [], ls="", label=f"(+{n - shown} more)"))
         # Outside the axes: inside, it would hide the traces near the upper bound.
-        ax.legend(handles=style + agents, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))
+        ax.legend(handles=style + agents, fontsize=legend_size, loc="upper left",
+                  bbox_to_anchor=(1.01, 1))
     setup_param_axes(ax_zeta, ax_eta, t_max)
     ax_zeta.set_title("CBF parameters")
     ax_zeta.tick_params(labelbottom=False)
-    return save_png(fig, out_path)

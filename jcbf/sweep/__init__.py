@@ -3,7 +3,8 @@ Sec. V), and the random-CBF baseline on the same seeds.
 
 * :mod:`~jcbf.sweep.grid`: the parameter grid (the paper's 10 x 10 by default);
 * :mod:`~jcbf.sweep.search`: every combination x seed in one compiled call; ranking;
-* :mod:`~jcbf.sweep.outputs`: sweep.json, best.json, best_rollout.npz, heatmap.png.
+* :mod:`~jcbf.sweep.outputs`: sweep.json, best.json, best_rollout.npz, heatmap.png (and
+  the best rollout's viewer, best_rollout.html, on request).
 
 The command line is :mod:`jcbf.cli.sweep` (``python -m jcbf.sweep``).
 """
@@ -13,6 +14,7 @@ from jcbf.sweep.outputs import (
     BEST_CRITERION,
     OUTPUT_FILES,
     RANDOM_FILE,
+    VIEWER_FILE,
     summary_json,
     sweep_entries,
     write_sweep,
@@ -32,5 +34,5 @@ __all__ = [
     "BEST_CRITERION", "DEFAULT_GRID", "DEFAULT_SEEDS", "GRID_ORDER", "OUTPUT_FILES",
     "RANDOM_FILE", "RandomResult", "SweepResult", "best_index", "grid_axes", "parameter_grid",
     "run_random_baseline", "run_sweep", "summary_json", "sweep_entries", "sweep_summary",
-    "write_sweep",
+    "VIEWER_FILE", "write_sweep",
 ]

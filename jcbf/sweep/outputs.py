@@ -1,9 +1,12 @@
-"""The sweep's output folder: sweep.json, best.json, best_rollout.npz, heatmap.png.
+"""The sweep's output folder: sweep.json, best.json, best_rollout.npz, heatmap.png (and,
+on request, best_rollout.html).
 
 ``sweep.json`` holds the mean and std of every metric per combination, ``best.json`` the
 winner (:data:`BEST_CRITERION`), ``best_rollout.npz`` its first-seed episode (DESIGN 4)
 and ``heatmap.png`` the grid of episode success and SPL; ``random.json`` is the
-random-CBF baseline's summary on the same seeds.
+random-CBF baseline's summary on the same seeds; ``best_rollout.html``
+(:data:`VIEWER_FILE`, written with ``html=True``) the best rollout's self-contained viewer
+(:func:`jcbf.plot.write_viewer`).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import numpy as np
 
 from jcbf.common.files import finite_or_none, write_json
 from jcbf.config import ETA_RANGE, ZETA_RANGE
-from jcbf.plot import plot_sweep_heatmap
+from jcbf.plot import plot_sweep_heatmap, write_viewer
 from jcbf.rollout import records
 from jcbf.rollout.scan import to_record
 from jcbf.sweep.grid import GRID_ORDER
@@ -30,6 +33,7 @@ OUTPUT_FILES = {
     "config": "config.json",
 }
 RANDOM_FILE = "random.json"
+VIEWER_FILE = "best_rollout.html"
 BEST_CRITERION = ("highest mean episode_success, then highest mean spl, then lowest index")
 
 
@@ -52,9 +56,10 @@ def sweep_entries(grid: np.ndarray, summary: Mapping[str, Mapping[str, np.ndarra
 
 def write_sweep(result: SweepResult, out: str | Path, *, scenario_name: str, zetas, etas,
                 zeta_range: Sequence[float] = ZETA_RANGE, eta_range: Sequence[float] = ETA_RANGE,
-                solver: str = "exact") -> tuple[list[dict[str, Any]], int]:
+                solver: str = "exact", html: bool = False) -> tuple[list[dict[str, Any]], int]:
     """Write a grid sweep's outputs into `out`: sweep.json, best.json, best_rollout.npz (the
-    best combination's first-seed episode) and heatmap.png.
+    best combination's first-seed episode; with `html`, its viewer best_rollout.html) and
+    heatmap.png.
 
     `result` must come from :func:`run_sweep` on ``parameter_grid(zeta_range, eta_range,
     len(zetas), len(etas))`` (zetas, etas from :func:`grid_axes`). Returns (the entries of
@@ -93,8 +98,13 @@ def write_sweep(result: SweepResult, out: str | Path, *, scenario_name: str, zet
     best_entry = {**entries[best], "criterion": BEST_CRITERION, "scenario": scenario_name,
                   "seeds": seeds, "rollout_seed": seeds[0]}
     write_json(out / OUTPUT_FILES["best"], best_entry, "best file")
-    records.save_rollout(out / OUTPUT_FILES["best_rollout"],
-                         to_record(result.trajectory(best, 0), result.params))
+    record = to_record(result.trajectory(best, 0), result.params)
+    records.save_rollout(out / OUTPUT_FILES["best_rollout"], record)
+    if html:
+        theta = entries[best]
+        write_viewer(record, out / VIEWER_FILE,
+                     labels=[f"fixed CBF zeta {theta['zeta']:.3g}, eta {theta['eta']:.3g}"],
+                     title=f"{scenario_name}: best fixed CBF, seed {seeds[0]}")
     iz, ie = divmod(best, num_eta)
     plot_sweep_heatmap(
         zetas, etas, summary["episode_success"]["mean"].reshape(num_zeta, num_eta),
