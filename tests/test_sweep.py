@@ -199,6 +199,58 @@ def test_best_index(success, spl, expected):
     assert sweep.best_index(summary_of(success, spl)) == expected
 
 
+def _entry(index, success, spl, worst_clearance):
+    """A sweep.json entry as written by write_sweep (only the fields ranking reads)."""
+    return {"index": index,
+            "mean": {"episode_success": success, "spl": spl, "min_clearance": 0.01},
+            "std": {"episode_success": 0.0, "spl": 0.0, "min_clearance": 0.0},
+            "min": {"episode_success": 0.0, "spl": 0.0, "min_clearance": worst_clearance}}
+
+
+def test_collision_free_ranking_of_a_hand_made_sweep_json(tmp_path):
+    # 0: the most successful, but one episode overlaps 14 mm deep; 1: 0.5 mm deep (within
+    # the 1 mm tolerance); 2: clear, as successful as 1 but a lower SPL; 3: clear, failing;
+    # 4: its worst clearance unknown (null), never collision-free.
+    entries = [_entry(0, 0.9, 0.8, -0.014), _entry(1, 0.4, 0.7, -0.0005),
+               _entry(2, 0.4, 0.6, 0.02), _entry(3, 0.0, 0.0, 0.05),
+               _entry(4, 1.0, 1.0, None)]
+    path = tmp_path / "sweep.json"
+    path.write_text(json.dumps({"results": entries}))
+    summary = sweep.summary_from_entries(json.loads(path.read_text())["results"])
+    assert sweep.collision_free(summary).tolist() == [False, True, True, True, False]
+    assert sweep.best_index(summary, "success") == 4
+    assert sweep.best_index(summary, "collision-free") == 1
+    # A tighter tolerance leaves 1 out, a looser one lets 0 in.
+    assert sweep.best_index(summary, "collision-free", tolerance=1e-4) == 2
+    assert sweep.best_index(summary, "collision-free", tolerance=0.02) == 0
+    # Nothing qualifies: None, not a colliding winner.
+    dirty = sweep.summary_from_entries(entries[:1])
+    assert sweep.best_index(dirty, "collision-free") is None
+    with pytest.raises(ValueError, match="rank"):
+        sweep.best_index(summary, "fastest")
+    with pytest.raises(ValueError, match="collision_tolerance"):
+        sweep.best_index(summary, "collision-free", tolerance=-1.0)
+
+
+def test_collision_free_sweep_on_the_cli(tmp_path, scenario_file):
+    """The default rank: sweep.json's best_by_rank agrees with re-ranking its own entries,
+    best.json names the rank, and every collision-free index really has no deep overlap."""
+    out = tmp_path / "cf"
+    res = cli("--scenario-file", scenario_file, "--grid", 2, 2, "--seeds", 2,
+              "--max-steps", 20, "--out", out)
+    assert res.returncode == 0, res.stderr[-3000:]
+    data = json.loads((out / "sweep.json").read_text())
+    assert data["rank"] == "collision-free" and data["collision_tolerance"] == 1e-3
+    summary = sweep.summary_from_entries(data["results"])
+    for rank in sweep.RANKS:
+        assert data["best_by_rank"][rank] == sweep.best_index(summary, rank)
+    assert data["collision_free"] == [e["index"] for e in data["results"]
+                                      if e["min"]["min_clearance"] >= -1e-3]
+    best = json.loads((out / "best.json").read_text())
+    assert best["rank"] == "collision-free" and best["index"] == data["best_index"]
+    assert (out / "best_rollout.npz").exists() == (best["index"] is not None)
+
+
 def test_best_index_of_the_sweep(result):
     summary = result.summary
     best = sweep.best_index(summary)
@@ -247,7 +299,8 @@ def cli_run(tmp_path_factory, scenario_file):
     """One CLI sweep: 2 x 2 grid, 2 seeds, 20 steps, with the random baseline."""
     out = tmp_path_factory.mktemp("sweep") / "out"
     res = cli("--scenario-file", scenario_file, "--grid", 2, 2, "--seeds", 2,
-              "--first-seed", 3, "--max-steps", 20, "--random-baseline", "--out", out)
+              "--first-seed", 3, "--max-steps", 20, "--random-baseline", "--rank", "success",
+              "--out", out)
     return res, out
 
 

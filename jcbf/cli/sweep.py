@@ -26,13 +26,16 @@ from jcbf.config import ETA_RANGE, SOLVERS, ZETA_RANGE, ControllerConfig, Solver
 from jcbf.policies import RANDOM_CBF_PERIOD
 from jcbf.scenarios import scenario_to_json
 from jcbf.sweep import (
-    BEST_CRITERION,
+    COLLISION_TOLERANCE,
     DEFAULT_GRID,
     DEFAULT_SEEDS,
     GRID_ORDER,
     OUTPUT_FILES,
     RANDOM_FILE,
+    RANK_CRITERIA,
+    RANKS,
     VIEWER_FILE,
+    check_rank,
     grid_axes,
     parameter_grid,
     run_random_baseline,
@@ -75,6 +78,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also play the random-CBF baseline (parameters redrawn every "
                              f"{RANDOM_CBF_PERIOD} steps) on the same seeds: "
                              f"{RANDOM_FILE}")
+    parser.add_argument("--rank", choices=RANKS, default="collision-free",
+                        help="how the best combination is chosen: collision-free (default: "
+                             "among those none of whose episodes overlaps deeper than "
+                             "--collision-tolerance, by episode success then SPL) or success "
+                             "(among all, by episode success then SPL)")
+    parser.add_argument("--collision-tolerance", type=float, default=COLLISION_TOLERANCE,
+                        metavar="M", help="overlap depth (m) that still counts as collision-"
+                        f"free (>= 0; default {COLLISION_TOLERANCE:g})")
     parser.add_argument("--html", action="store_true",
                         help=f"also write the best rollout's HTML viewer ({VIEWER_FILE})")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
@@ -92,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     zetas, etas = grid_axes(args.zeta_range, args.eta_range, num_zeta, num_eta)
     grid = parameter_grid(args.zeta_range, args.eta_range, num_zeta, num_eta)
     seeds = seed_range(args.first_seed, args.seeds)
+    check_rank(args.rank, args.collision_tolerance)
     if args.max_steps is not None:
         check_int("max_steps", args.max_steps, 1)
     out = Path(args.out)
@@ -112,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         "zetas": zetas.tolist(),
         "etas": etas.tolist(),
         "grid_order": GRID_ORDER,
-        "best_criterion": BEST_CRITERION,
+        "best_criterion": RANK_CRITERIA[args.rank],
     }
     write_json(paths["config"], resolved, "config file")
 
@@ -123,18 +135,26 @@ def main(argv: list[str] | None = None) -> int:
     entries, best = write_sweep(result, out, scenario_name=scenario.name, zetas=zetas,
                                 etas=etas, zeta_range=args.zeta_range,
                                 eta_range=args.eta_range, solver=args.solver,
-                                html=args.html)
-
+                                html=args.html, rank=args.rank,
+                                tolerance=args.collision_tolerance)
+    if best is None:
+        _log(f"no combination is collision-free (tolerance {args.collision_tolerance:g} m): "
+             "best.json says so; --rank success ranks them all")
+    chosen = None if best is None else entries[best]
     printed = {
-        "best": {k: entries[best][k] for k in ("index", "zeta", "eta", "cbf_params")},
-        "best_episode_success": entries[best]["mean"]["episode_success"],
-        "best_spl": entries[best]["mean"]["spl"],
+        "rank": args.rank,
+        "best": None if chosen is None else {
+            k: chosen[k] for k in ("index", "zeta", "eta", "cbf_params")},
+        "best_episode_success": None if chosen is None else chosen["mean"]["episode_success"],
+        "best_spl": None if chosen is None else chosen["mean"]["spl"],
         "compile_s": round(result.compile_s, 3),
         "run_s": round(result.run_s, 3),
         "episodes": episodes,
         "outputs": {name: str(path) for name, path in paths.items()},
     }
-    if args.html:
+    if best is None:  # nothing to play back
+        printed["outputs"].pop("best_rollout")
+    elif args.html:
         printed["outputs"]["best_viewer"] = str(out / VIEWER_FILE)
     if args.random_baseline:
         rand = run_random_baseline(scenario, seeds, config, args.max_steps, log=_log)

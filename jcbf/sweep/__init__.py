@@ -14,15 +14,21 @@ from jcbf.sweep.outputs import (
     BEST_CRITERION,
     OUTPUT_FILES,
     RANDOM_FILE,
+    RANK_CRITERIA,
     VIEWER_FILE,
+    summary_from_entries,
     summary_json,
     sweep_entries,
     write_sweep,
 )
 from jcbf.sweep.search import (
+    COLLISION_TOLERANCE,
+    RANKS,
     RandomResult,
     SweepResult,
     best_index,
+    check_rank,
+    collision_free,
     run_random_baseline,
     run_sweep,
     sweep_summary,
@@ -31,7 +37,9 @@ from jcbf.sweep.search import (
 DEFAULT_SEEDS = 20  # the paper's "20 random initializations"
 
 __all__ = [
-    "BEST_CRITERION", "DEFAULT_GRID", "DEFAULT_SEEDS", "GRID_ORDER", "OUTPUT_FILES",
+    "BEST_CRITERION", "COLLISION_TOLERANCE", "RANKS", "RANK_CRITERIA", "check_rank",
+    "collision_free", "summary_from_entries", "DEFAULT_GRID", "DEFAULT_SEEDS", "GRID_ORDER",
+    "OUTPUT_FILES",
     "RANDOM_FILE", "RandomResult", "SweepResult", "best_index", "grid_axes", "parameter_grid",
     "run_random_baseline", "run_sweep", "summary_json", "sweep_entries", "sweep_summary",
     "VIEWER_FILE", "write_sweep",

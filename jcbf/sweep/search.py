@@ -28,7 +28,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcbf.common.validate import check_int
+from jcbf.common.errors import InputError
+from jcbf.common.validate import check_int, check_number
 from jcbf.config import ControllerConfig
 from jcbf.model import env
 from jcbf.policies import RANDOM_CBF_PERIOD
@@ -164,11 +165,20 @@ def run_random_baseline(scenario: Scenario, seeds: Sequence[int],
                         trajectories=traj, period=period, compile_s=compile_s, run_s=run_s)
 
 
-def sweep_summary(metrics: Mapping[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
-    """Per-combination mean and (population) std over seeds.
+# How a sweep picks its best combination (RANKS): "collision-free" (among the combinations
+# none of whose episodes overlaps deeper than the tolerance) or "success" (among all).
+RANKS = ("collision-free", "success")
+# Overlaps shallower than this (m) are the integration error of one discrete step at the
+# CBF boundary, not a collision (as for metrics.DEEP_COLLISION_DEPTH).
+COLLISION_TOLERANCE = 1e-3
 
-    metrics: name -> [P, S]. Returns ``{name: {"mean": [P], "std": [P]}}`` (float64), the
-    per-combination counterpart of :func:`jcbf.rollout.metrics.summarize`.
+
+def sweep_summary(metrics: Mapping[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+    """Per-combination mean, (population) std and minimum over seeds.
+
+    metrics: name -> [P, S]. Returns ``{name: {"mean": [P], "std": [P], "min": [P]}}``
+    (float64), the per-combination counterpart of :func:`jcbf.rollout.metrics.summarize`;
+    the minimum of ``min_clearance`` is the deepest overlap of any episode (negated).
     """
     out = {}
     for name, values in metrics.items():
@@ -176,23 +186,49 @@ def sweep_summary(metrics: Mapping[str, np.ndarray]) -> dict[str, dict[str, np.n
         if arr.ndim != 2 or arr.shape[1] == 0:
             raise ValueError(f"metric '{name}' must have shape [P, S] with S >= 1, "
                              f"got {arr.shape}")
-        out[name] = {"mean": arr.mean(axis=1), "std": arr.std(axis=1)}
+        out[name] = {"mean": arr.mean(axis=1), "std": arr.std(axis=1), "min": arr.min(axis=1)}
     return out
 
 
-def best_index(summary: Mapping[str, Mapping[str, Any]]) -> int:
-    """Index of the best combination in a :func:`sweep_summary`.
+def check_rank(rank: str, tolerance: float) -> None:
+    """ValueError naming ``rank`` or ``collision_tolerance`` (a length in m, >= 0)."""
+    if rank not in RANKS:
+        raise InputError.for_field("rank", f"must be one of {RANKS}, got {rank!r}")
+    check_number("collision_tolerance", tolerance, minimum=0.0)
+
+
+def collision_free(summary: Mapping[str, Mapping[str, Any]],
+                   tolerance: float = COLLISION_TOLERANCE) -> np.ndarray:
+    """[P] bool: no episode of the combination overlaps deeper than `tolerance` (m), i.e.
+    the minimum over seeds of ``min_clearance`` is >= -tolerance (NaN counts as not)."""
+    worst = np.asarray(summary["min_clearance"]["min"], np.float64).reshape(-1)
+    return np.nan_to_num(worst, nan=-np.inf) >= -tolerance
+
+
+def best_index(summary: Mapping[str, Mapping[str, Any]], rank: str = "success",
+               tolerance: float = COLLISION_TOLERANCE) -> int | None:
+    """Index of the best combination in a :func:`sweep_summary`, by `rank` (RANKS).
 
     Highest mean ``episode_success``; ties (exactly equal means) go to the higher mean
-    ``spl``, then to the lower index. NaN means rank below every number.
+    ``spl``, then to the lower index. NaN means rank below every number. With
+    ``rank="collision-free"`` only the :func:`collision_free` combinations compete, and
+    None is returned when there is none.
     """
+    check_rank(rank, tolerance)
     success = np.asarray(summary["episode_success"]["mean"], np.float64).reshape(-1)
     spl = np.asarray(summary["spl"]["mean"], np.float64).reshape(-1)
     if success.shape != spl.shape or success.size == 0:
         raise ValueError(f"episode_success and spl means must be equal, non-empty [P], got "
                          f"{success.shape} and {spl.shape}")
+    eligible = (collision_free(summary, tolerance) if rank == "collision-free"
+                else np.ones(success.shape, bool))
+    if eligible.shape != success.shape:
+        raise ValueError(f"min_clearance must have the shape of the means {success.shape}, "
+                         f"got {eligible.shape}")
+    if not eligible.any():
+        return None
     success = np.where(np.isnan(success), -np.inf, success)
     spl = np.where(np.isnan(spl), -np.inf, spl)
     # lexsort: the last key is the primary one; ascending, so negate to prefer high values.
-    order = np.lexsort((np.arange(success.size), -spl, -success))
+    order = np.lexsort((np.arange(success.size), -spl, -success, ~eligible))
     return int(order[0])
