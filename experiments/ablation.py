@@ -13,7 +13,8 @@ Rows (each differs from ``base`` in one field):
 * ``cut``: returns cut at the time cap (no bootstrap);
 * ``e64``: E = 64 x T = 128, the same env-steps per update;
 * ``penalty0``: the paper's reward (no collision penalty);
-* ``reciprocal``: the reciprocal neighbour model.
+* ``reciprocal``: the reciprocal neighbour model;
+* ``untrained`` (a reference): the base's network as initialised, before any update.
 
 Every row trains ``--updates`` updates of 8,192 env-steps, so rows compare at an equal
 env-step budget (and, since the two shapes take about the same time per update on 2 CPU
@@ -52,10 +53,11 @@ from jcbf.evaluate import EVAL_FILE, evaluate_and_write
 from jcbf.model import env
 from jcbf.paper.runs import train_or_load
 from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
-from jcbf.train.run_folder import METRICS_FILE
+from jcbf.train.run_folder import METRICS_FILE, build_runner
 
 TEST_FIRST_SEED = 0
 VALIDATION_FIRST_SEED = 1000
+SPLITS = {"test": TEST_FIRST_SEED, "validation": VALIDATION_FIRST_SEED}
 BASE_PPO = {"objective": "team", "bootstrap_truncation": True, "num_envs": 1024,
             "num_steps": 8}
 # row -> (what it changes, PPOConfig fields, ControllerConfig fields)
@@ -67,6 +69,10 @@ ROWS: dict[str, tuple[str, dict, dict]] = {
     "penalty0": ("collision penalty 0", {}, {"collision_penalty": 0.0}),
     "reciprocal": ("reciprocal neighbour model", {}, {"neighbour_model": "reciprocal"}),
 }
+# A reference, not a lever: the base's network as initialised (no update), i.e. a nearly
+# fixed CBF at theta ~ (1, 1, 1.5, 1.5); 0 env-steps, 0 minutes.
+UNTRAINED = "untrained"
+ALL_ROWS = [UNTRAINED, *ROWS]
 # table column -> (eval metric, format)
 COLUMNS = {"episode success": ("episode_success", "{:.2f}"),
            "agents reaching": ("success", "{:.2f}"),
@@ -110,26 +116,57 @@ def evaluate_run(trained, scenario, seeds: list[int], out_dir: Path,
                               meta={"run": str(trained.run_dir)}, figures=1)
 
 
+@dataclasses.dataclass(frozen=True)
+class InitialPolicy:
+    """What :func:`evaluate_run` needs of a policy, for the untrained reference."""
+
+    run_dir: Path
+    config: TrainConfig
+    net_params: dict
+
+    @property
+    def controller(self):
+        return self.config.controller
+
+    @property
+    def policy(self):
+        return self.config.policy
+
+
 def one_run(scenario_name: str, row: str, seed: int, args, out: Path) -> dict:
-    config = row_config(scenario_name, row, seed, args.updates, args.quick)
+    config = row_config(scenario_name, "base" if row == UNTRAINED else row, seed,
+                        args.updates, args.quick)
     scenario = get_scenario(scenario_name)
     run_dir = out / scenario_name / row / f"seed{seed}"
     t0 = time.perf_counter()
+    if row == UNTRAINED:
+        params = env.make_env_params(scenario, config.controller)
+        net_params = jax.device_get(build_runner(config, params).net_params)
+        policy = InitialPolicy(run_dir=run_dir, config=config, net_params=net_params)
+        return {"scenario": scenario_name, "row": row, "seed": seed, "env_steps": 0,
+                "train_minutes": 0.0, "call_seconds": time.perf_counter() - t0,
+                "source": "initialised",
+                **{split: evaluate_split(policy, scenario, first, run_dir / split, args)
+                   for split, first in SPLITS.items()},
+                "final_training_episode_success": None}
     trained = train_or_load(config, scenario, run_dir, progress=not args.no_progress)
     wall = time.perf_counter() - t0
-    max_steps = QUICK["max_steps"] if args.quick else None
-    results = {}
-    for split, first in (("test", TEST_FIRST_SEED), ("validation", VALIDATION_FIRST_SEED)):
-        seeds = list(range(first, first + args.test_seeds))
-        evaluation = evaluate_run(trained, scenario, seeds, run_dir / split, max_steps)
-        results[split] = {k: evaluation["metrics"][k]["mean"]
-                          for k in evaluation["metrics"]}
+    results = {split: evaluate_split(trained, scenario, first, run_dir / split, args)
+               for split, first in SPLITS.items()}
     curve = read_curve(run_dir)
     return {"scenario": scenario_name, "row": row, "seed": seed,
             "env_steps": config.updates * config.ppo.num_envs * config.ppo.num_steps,
             "train_minutes": train_seconds(run_dir) / 60.0,
             "call_seconds": wall, "source": trained.source, **results,
             "final_training_episode_success": curve}
+
+
+def evaluate_split(policy, scenario, first: int, out_dir: Path, args) -> dict:
+    """{metric: mean over the split's episodes} of the policy on seeds first..first+S-1."""
+    seeds = list(range(first, first + args.test_seeds))
+    max_steps = QUICK["max_steps"] if args.quick else None
+    evaluation = evaluate_run(policy, scenario, seeds, out_dir, max_steps)
+    return {k: evaluation["metrics"][k]["mean"] for k in evaluation["metrics"]}
 
 
 def read_curve(run_dir: Path) -> float | None:
@@ -151,7 +188,7 @@ def table(runs: list[dict], split: str) -> str:
     header = ["scenario", "row", "seeds"] + list(COLUMNS) + ["train minutes"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for scenario in dict.fromkeys(r["scenario"] for r in runs):
-        for row in ROWS:
+        for row in ALL_ROWS:
             group = [r for r in runs if r["scenario"] == scenario and r["row"] == row]
             if not group:
                 continue
@@ -193,10 +230,10 @@ def main(argv: list[str] | None = None) -> int:
         if name not in NAMED_SCENARIOS:
             raise InputError(f"--scenarios: unknown scenario {name!r} (named scenarios: "
                              f"{', '.join(NAMED_SCENARIOS)})")
-    rows = list(ROWS) if args.rows == "all" else parse_list(args.rows, "--rows")
+    rows = list(ALL_ROWS) if args.rows == "all" else parse_list(args.rows, "--rows")
     for row in rows:
-        if row not in ROWS:
-            raise InputError(f"--rows: unknown row {row!r} (rows: {', '.join(ROWS)})")
+        if row not in ALL_ROWS:
+            raise InputError(f"--rows: unknown row {row!r} (rows: {', '.join(ALL_ROWS)})")
     seeds = []
     for text in parse_list(args.train_seeds, "--train-seeds"):
         try:
@@ -215,12 +252,13 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"[ablation] {scenario} {row} seed {seed}", file=sys.stderr, flush=True)
                 runs[(scenario, row, seed)] = one_run(scenario, row, seed, args, out)
                 ordered = sorted(runs.values(), key=lambda r: (
-                    r["scenario"], list(ROWS).index(r["row"]), r["seed"]))
+                    r["scenario"], ALL_ROWS.index(r["row"]), r["seed"]))
                 write_json(results_path, {
                     "devices": [str(d) for d in jax.devices()],
                     "base": to_jsonable(row_config(scenario, "base", 0, args.updates,
                                                    args.quick)),
-                    "rows": {k: v[0] for k, v in ROWS.items()}, "runs": ordered},
+                    "rows": {UNTRAINED: "the base's network before training",
+                             **{k: v[0] for k, v in ROWS.items()}}, "runs": ordered},
                     "results.json")
                 write_text(out / "table.md", "## Test seeds (0..S-1)\n\n"
                            + table(ordered, "test") + "\n## Validation seeds (1000..)\n\n"
