@@ -40,6 +40,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import jax
 import numpy as np
@@ -116,23 +117,6 @@ def evaluate_run(trained, scenario, seeds: list[int], out_dir: Path,
                               meta={"run": str(trained.run_dir)}, figures=1)
 
 
-@dataclasses.dataclass(frozen=True)
-class InitialPolicy:
-    """What :func:`evaluate_run` needs of a policy, for the untrained reference."""
-
-    run_dir: Path
-    config: TrainConfig
-    net_params: dict
-
-    @property
-    def controller(self):
-        return self.config.controller
-
-    @property
-    def policy(self):
-        return self.config.policy
-
-
 def one_run(scenario_name: str, row: str, seed: int, args, out: Path) -> dict:
     config = row_config(scenario_name, "base" if row == UNTRAINED else row, seed,
                         args.updates, args.quick)
@@ -142,7 +126,9 @@ def one_run(scenario_name: str, row: str, seed: int, args, out: Path) -> dict:
     if row == UNTRAINED:
         params = env.make_env_params(scenario, config.controller)
         net_params = jax.device_get(build_runner(config, params).net_params)
-        policy = InitialPolicy(run_dir=run_dir, config=config, net_params=net_params)
+        # What evaluate_run reads of a trained policy (jcbf.paper.TrainedPolicy).
+        policy = SimpleNamespace(run_dir=run_dir, net_params=net_params,
+                                 controller=config.controller, policy=config.policy)
         return {"scenario": scenario_name, "row": row, "seed": seed, "env_steps": 0,
                 "train_minutes": 0.0, "call_seconds": time.perf_counter() - t0,
                 "source": "initialised",
