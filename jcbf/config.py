@@ -158,13 +158,16 @@ class PolicyConfig:
 class PPOConfig:
     """PPO hyper-parameters. Frozen and hashable: static under jit.
 
-    The CPU defaults (64 environments x 128 steps = 8,192 environment-steps, 32,768
-    agent-steps with 4 agents, per update) train ``poc`` in minutes on 2 cores; on a GPU
-    use ``num_envs >= 4096``.
+    The CPU defaults (1,024 environments x 8 steps = 8,192 environment-steps, 32,768
+    agent-steps with 4 agents, per update; the team objective) train ``poc`` in minutes on
+    2 cores. They won the ablation of README "Ablation" against 64 x 128 and against the
+    individual objective. On a GPU use ``num_envs >= 4096``.
     """
 
-    num_envs: int = 64
-    num_steps: int = 128  # rollout length per update, per environment
+    num_envs: int = 1024
+    # Rollout length per update, per environment: with the truncation bootstrap and the
+    # staggered episode clocks (jcbf.train.state.init_runner) it need not cover an episode.
+    num_steps: int = 8
     epochs: int = 4
     minibatches: int = 4
     gamma: float = 0.99
@@ -180,7 +183,7 @@ class PPOConfig:
     # What is maximised (OBJECTIVES): "individual", each agent's own discounted return with
     # its own critic; "team", the paper's discounted team return r = sum_i r_i (eq.
     # expectedDiscounted) with a team critic, its advantage shared by every agent's action.
-    objective: str = "individual"
+    objective: str = "team"
     # The time cap is a truncation, not a terminal state (DESIGN 1): the return of a
     # step at the cap is bootstrapped from the critic's value of the state it reached.
     # False cuts returns at the cap, as jcbf did before (kept for the ablation).

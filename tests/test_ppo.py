@@ -18,7 +18,9 @@ from jcbf.model import env
 # cross episode boundaries and exercise the auto-reset.
 SCENARIO = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
                          [[0.0, 0.0]], max_steps=5, perturb=0.1)
-PPO_CONFIG = PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2)
+# The individual objective (per-agent returns [B, N]); the team's pieces: test_losses.py.
+PPO_CONFIG = PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2,
+                       objective="individual")
 POLICY_CONFIG = PolicyConfig(hidden=16)
 ENV_PARAMS = env.make_env_params(SCENARIO, ControllerConfig(collision_penalty=5.0))
 

@@ -28,7 +28,7 @@ class Scale:
 
 
 # The defaults: the paper's 20 seeds and 10 x 10 grid, and the CPU training of
-# jcbf.train (60 updates of 64 x 128 steps, a few minutes per run on 2 cores).
+# jcbf.train (updates of 1,024 x 8 steps, a few minutes per run on 2 cores).
 CPU_SCALE = Scale()
 # --quick: a smoke test, seconds of compute after compilation.
 QUICK_SCALE = Scale(updates=2, num_envs=4, num_steps=8, seeds=2, grid=(2, 2), max_steps=20)
