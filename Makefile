@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-slow lint bench perf-baseline train figures experiments clean
+.PHONY: install test test-slow lint bench perf-baseline train figures gifs experiments clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -53,6 +53,25 @@ train: $(STAMP)
 figures: $(STAMP)
 	$(PY) experiments/fixed_cbf.py --seeds 5 --solver exact --docs docs
 	$(PY) experiments/fixed_cbf.py --seeds 5 --solver osqp --out results/fixed_cbf_osqp
+
+## The README's animations (docs/viewer/): the online CBF of a trained run (GIF_RUN, by
+## default a narrow_passage run of experiments/ablation.py) and the best collision-free
+## fixed CBF of a grid search, on narrow_passage and singularity, all on seed 1000 (the
+## sweep's first seed; the searches use seeds 1000..1019, never the test seeds 0..19).
+GIF_RUN ?= results/goal/narrow_passage/base/seed0
+GIF_OUT := results/gifs
+gifs: $(STAMP)
+	mkdir -p docs/viewer
+	for s in narrow_passage singularity; do \
+	  $(PY) -m jcbf.sweep --scenario $$s --first-seed 1000 --html --out $(GIF_OUT)/fixed_$$s && \
+	  $(PY) -m jcbf.evaluate --checkpoint $(GIF_RUN) --scenario $$s --episodes 1 \
+	    --first-seed 1000 --figures 0 --html --out $(GIF_OUT)/online_$$s && \
+	  $(PY) -m jcbf.plot $(GIF_OUT)/online_$$s/episode_1000.npz \
+	    --animate docs/viewer/$${s}_online.gif --title "$$s: online CBF, seed 1000" && \
+	  $(PY) -m jcbf.plot $(GIF_OUT)/fixed_$$s/best_rollout.npz \
+	    --animate docs/viewer/$${s}_fixed.gif --title "$$s: best fixed CBF, seed 1000" \
+	  || exit 1; \
+	done
 
 ## The paper's experiments (Figs. 2, 4, 5) at the scripts' CPU-friendly defaults, into
 ## results/<experiment>/, then results/summary.md. Trained runs are kept in
