@@ -1,0 +1,174 @@
+"""The per-robot controller as a pure, jittable function of padded arrays, for ONE robot.
+
+A robot's padded observation (:class:`PaddedObservation`: itself, C neighbour slots, Co
+obstacle slots, masks) is read as a small environment of 1 + C agents and Co obstacles
+in which agent 0 is the robot (:func:`local_env`). Then the library's own functions
+compute what the batched environment computes for an agent: the policy's CBF parameters
+(:class:`jcbf.policies.FixedCBF`, or :class:`jcbf.policies.OnlineCBF` with
+``deterministic=True``, i.e. the mean), then :func:`jcbf.model.controller.clf_cbf_controls`
+(neighbourhoods within sigma by :mod:`jcbf.model.graph`, the rows of
+:func:`jcbf.model.cbf.agent_qp`, the configured solver, u = 0 when reached or not
+solved), of which agent 0's entries are the robot's command. Nothing is re-implemented
+here, so there is one function per paper equation, as everywhere else.
+
+Why this is what the batched environment computes for agent i: everything agent i
+computes depends only on itself and its neighbours within sigma, bit for bit (README,
+Layout; ``tests/test_controller.py``, ``tests/test_policy.py``), and the local
+environment holds exactly those, with the velocity neighbour model's v_j = the
+neighbours' last velocities. The other agents of the local environment are computed too
+and thrown away (C + 1 small QPs and GNN nodes instead of 1): the price of reusing the
+batched functions unchanged. ``tests/test_robot.py`` checks the equivalence against the
+batched environment to 1e-6.
+
+:func:`agent_views` goes the other way, from an environment state to every agent's
+padded observation, so that ``jax.vmap`` of a command function over it is the batched
+controller again.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from jcbf.config import ControllerConfig, PolicyConfig
+from jcbf.model import env
+from jcbf.model.controller import clf_cbf_controls
+from jcbf.policies import FixedCBF, OnlineCBF
+from jcbf.scenarios import Scenario
+
+# The policies' key argument; neither FixedCBF nor a deterministic OnlineCBF reads it.
+_UNUSED_KEY = np.zeros(2, np.uint32)
+
+
+@struct.dataclass
+class PaddedObservation:
+    """One robot's observation in fixed shapes (float32), C neighbour and Co obstacle slots.
+
+    position, velocity, goal [2]; radius []; neighbour_positions, neighbour_velocities
+    [C, 2]; neighbour_radii [C]; neighbour_mask [C] bool (False = empty slot);
+    obstacle_centres [Co, 2]; obstacle_radii [Co]; obstacle_mask [Co] bool. Occupied slots
+    beyond sigma are allowed: the sigma rule of :mod:`jcbf.model.graph` masks them, as
+    the environment does.
+    """
+
+    position: jax.Array
+    velocity: jax.Array
+    goal: jax.Array
+    radius: jax.Array
+    neighbour_positions: jax.Array
+    neighbour_velocities: jax.Array
+    neighbour_radii: jax.Array
+    neighbour_mask: jax.Array
+    obstacle_centres: jax.Array
+    obstacle_radii: jax.Array
+    obstacle_mask: jax.Array
+
+    @property
+    def max_neighbours(self) -> int:
+        return self.neighbour_mask.shape[-1]
+
+    @property
+    def max_obstacles(self) -> int:
+        return self.obstacle_mask.shape[-1]
+
+
+@struct.dataclass
+class RobotOutput:
+    """What one robot computes: u [2] (m/s, applied), cbf_params [4] (zeta_a, zeta_o,
+    eta_a, eta_o), status [] int32 (jcbf.model.qp codes, SOLVED when reached, as the
+    env's ``info["status"]``), delta [] (the QP's slack, 0 unless moving), reached [] bool
+    (within goal_tol of the goal)."""
+
+    u: jax.Array
+    cbf_params: jax.Array
+    status: jax.Array
+    delta: jax.Array
+    reached: jax.Array
+
+
+def local_params(config: ControllerConfig, max_neighbours: int, max_obstacles: int
+                 ) -> env.EnvParams:
+    """The template EnvParams of a robot's local environment: 1 + max_neighbours agents,
+    max_obstacles obstacles, the constants (and neighbour model, solver) of `config`.
+
+    Built by :func:`jcbf.model.env.make_env_params` from a one-agent layout padded to
+    those sizes, so that the constants are exactly the environment's. Its layout arrays
+    (radii, masks, positions) are placeholders that :func:`local_env` replaces.
+    """
+    robot_only = Scenario(name="robot", starts=np.zeros((1, 2)), goals=np.zeros((1, 2)),
+                          obstacles=np.zeros((0, 2)), agent_radii=np.full(1, 0.15),
+                          obstacle_radii=np.zeros(0), max_steps=1)
+    return env.make_env_params(robot_only, config, num_agents=1 + max_neighbours,
+                               num_obstacles=max_obstacles)
+
+
+def local_env(obs: PaddedObservation, base: env.EnvParams
+              ) -> tuple[env.EnvState, env.EnvParams]:
+    """The robot's observation as an environment (state, params) in which agent 0 is the
+    robot and agent 1 + k the neighbour slot k. `base`: :func:`local_params` of the same
+    sizes. Neighbours' goals are set at their positions (their own commands are unused)."""
+    positions = jnp.concatenate([obs.position[None], obs.neighbour_positions])
+    velocities = jnp.concatenate([obs.velocity[None], obs.neighbour_velocities])
+    goals = jnp.concatenate([obs.goal[None], obs.neighbour_positions])
+    radii = jnp.concatenate([obs.radius[None], obs.neighbour_radii])
+    agent_mask = jnp.concatenate([jnp.ones(1, bool), obs.neighbour_mask])
+    params = base.replace(starts=positions, goals=goals, obstacles=obs.obstacle_centres,
+                          agent_radii=radii, obstacle_radii=obs.obstacle_radii,
+                          agent_mask=agent_mask, obstacle_mask=obs.obstacle_mask)
+    # The env's reached rule (sticky in the env, but an agent that reached stays put, so
+    # within goal_tol now is the same thing in every state an episode can reach).
+    reached = env._reached(positions, goals, params)
+    state = env.EnvState(positions=positions, velocities=velocities, goals=goals,
+                         starts=positions, obstacles=obs.obstacle_centres, reached=reached,
+                         t=jnp.zeros((), jnp.int32), done=jnp.zeros((), bool))
+    return state, params
+
+
+def command(policy_of, obs: PaddedObservation, base: env.EnvParams) -> RobotOutput:
+    """The robot's command, with ``policy_of(local_params) -> policy``, a jcbf.policies
+    policy ``(key, state) -> cbf_params [N, 4]`` of the local environment."""
+    state, params = local_env(obs, base)
+    theta = policy_of(params)(_UNUSED_KEY, state)
+    controls = clf_cbf_controls(state, theta, params)
+    return RobotOutput(u=controls.u[0], cbf_params=theta[0], status=controls.status[0],
+                       delta=controls.delta[0], reached=state.reached[0])
+
+
+def fixed_command(cbf_params: jax.Array, obs: PaddedObservation, base: env.EnvParams
+                  ) -> RobotOutput:
+    """The command under a fixed CBF, cbf_params [4] (pure; jit or vmap it)."""
+    return command(lambda params: FixedCBF(jnp.asarray(cbf_params, jnp.float32)), obs, base)
+
+
+def online_command(net_params, obs: PaddedObservation, base: env.EnvParams,
+                   config: PolicyConfig = PolicyConfig()) -> RobotOutput:
+    """The command under the GNN policy's mean CBF parameters (pure; jit it with `config`
+    static, or vmap it)."""
+    return command(lambda params: OnlineCBF(net_params, params, config, deterministic=True),
+                   obs, base)
+
+
+jit_fixed_command = jax.jit(fixed_command)
+jit_online_command = jax.jit(online_command, static_argnames="config")
+
+
+def agent_views(state: env.EnvState, params: env.EnvParams) -> PaddedObservation:
+    """Every agent's padded observation in an environment state, leading axis N, with
+    C = N - 1 neighbour slots (all other agents, masked where padding) and Co = M
+    obstacle slots: ``jax.vmap(lambda o: fixed_command(theta, o, local_params(config, N -
+    1, M)))(agent_views(state, params))`` is the batched controller for the real agents
+    of any state whose ``reached`` flags are the goal_tol rule's."""
+    n = params.num_agents
+    others = np.array([[j for j in range(n) if j != i] for i in range(n)], np.int32)
+    others = others.reshape(n, n - 1)
+    tile = lambda x: jnp.broadcast_to(x, (n, *x.shape))
+    return PaddedObservation(
+        position=state.positions, velocity=state.velocities, goal=state.goals,
+        radius=params.agent_radii, neighbour_positions=state.positions[others],
+        neighbour_velocities=state.velocities[others],
+        neighbour_radii=params.agent_radii[others],
+        neighbour_mask=params.agent_mask[others],
+        obstacle_centres=tile(state.obstacles), obstacle_radii=tile(params.obstacle_radii),
+        obstacle_mask=tile(params.obstacle_mask))
