@@ -41,7 +41,9 @@ def test_ppo_learns_poc(tmp_path):
     assert after["episode_success"] >= 0.95
     assert after["steps_to_goal"] <= 0.95 * before["steps_to_goal"]
     assert after["pct_speed"] >= before["pct_speed"] + 0.02
-    # The training log moves the same way.
-    early = np.nanmean([float(r["episode_length"]) for r in rows[5:15]])
+    # The training log moves the same way: its last whole episodes (sampled actions) are
+    # shorter than the untrained network's. (The log has no early whole episodes to
+    # compare with: the clocks start staggered and T = 8, so the first whole poc episode
+    # ends after about 40 updates.)
     late = np.nanmean([float(r["episode_length"]) for r in rows[-10:]])
-    assert late < early
+    assert late < before["steps_to_goal"]
