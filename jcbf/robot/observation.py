@@ -121,6 +121,19 @@ def _items(field: str, value: Any) -> list:
     return list(value)
 
 
+def _as_item(field: str, what: str, item: Any, cls: type, keys) -> Any:
+    """`item` as a `cls` (a neighbour or obstacle): itself, or built from a mapping with
+    exactly `keys`; InputError naming `field` otherwise."""
+    if isinstance(item, Mapping):
+        _check_keys(field, what, item, keys, keys)
+        return cls(**item)
+    if not isinstance(item, cls):
+        article = "an" if cls.__name__[0] in "AEIOU" else "a"
+        raise InputError.for_field(field, f"must be {article} {cls.__name__} or an object "
+                                   f"with keys {list(keys)}, got {type(item).__name__}")
+    return item
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Observation:
     """One robot's observation; checked and canonicalised on construction.
@@ -148,13 +161,7 @@ class Observation:
         neighbours = []
         for k, item in enumerate(_items("neighbours", self.neighbours)):
             field = f"neighbours[{k}]"
-            if isinstance(item, Mapping):
-                _check_keys(field, "a neighbour", item, _NEIGHBOUR_KEYS, _NEIGHBOUR_KEYS)
-                item = Neighbour(**item)
-            elif not isinstance(item, Neighbour):
-                raise InputError.for_field(field, f"must be a Neighbour or an object with "
-                                           f"keys {list(_NEIGHBOUR_KEYS)}, got "
-                                           f"{type(item).__name__}")
+            item = _as_item(field, "a neighbour", item, Neighbour, _NEIGHBOUR_KEYS)
             p = _vector(f"{field}.position", item.position)
             if float(np.hypot(*(p - position))) < SAME_POSITION:
                 raise InputError.for_field(f"{field}.position",
@@ -167,13 +174,7 @@ class Observation:
         obstacles = []
         for k, item in enumerate(_items("obstacles", self.obstacles)):
             field = f"obstacles[{k}]"
-            if isinstance(item, Mapping):
-                _check_keys(field, "an obstacle", item, _OBSTACLE_KEYS, _OBSTACLE_KEYS)
-                item = Obstacle(**item)
-            elif not isinstance(item, Obstacle):
-                raise InputError.for_field(field, f"must be an Obstacle or an object with "
-                                           f"keys {list(_OBSTACLE_KEYS)}, got "
-                                           f"{type(item).__name__}")
+            item = _as_item(field, "an obstacle", item, Obstacle, _OBSTACLE_KEYS)
             obstacles.append(Obstacle(
                 centre=_vector(f"{field}.centre", item.centre),
                 radius=_radius(f"{field}.radius", item.radius, positive=False)))
