@@ -100,10 +100,15 @@ def row_config(scenario: str, row: str, seed: int, updates: int,
                                controller=controller)
 
 
-def train_seconds(run_dir: Path) -> float:
-    """Wall-clock of the updates (metrics.csv's update_s; compilation excluded)."""
+def metric_rows(run_dir: Path) -> list[dict]:
+    """The rows of a run's metrics.csv (one per update)."""
     with open(run_dir / METRICS_FILE, newline="") as f:
-        return float(sum(float(r["update_s"]) for r in csv.DictReader(f)))
+        return list(csv.DictReader(f))
+
+
+def train_seconds(rows: list[dict]) -> float:
+    """Wall-clock of the updates (metrics.csv's update_s; compilation excluded)."""
+    return float(sum(float(r["update_s"]) for r in rows))
 
 
 def evaluate_run(trained, scenario, seeds: list[int], out_dir: Path,
@@ -139,12 +144,12 @@ def one_run(scenario_name: str, row: str, seed: int, args, out: Path) -> dict:
     wall = time.perf_counter() - t0
     results = {split: evaluate_split(trained, scenario, first, run_dir / split, args)
                for split, first in SPLITS.items()}
-    curve = read_curve(run_dir)
+    rows = metric_rows(run_dir)
     return {"scenario": scenario_name, "row": row, "seed": seed,
             "env_steps": config.updates * config.ppo.num_envs * config.ppo.num_steps,
-            "train_minutes": train_seconds(run_dir) / 60.0,
+            "train_minutes": train_seconds(rows) / 60.0,
             "call_seconds": wall, "source": trained.source, **results,
-            "final_training_episode_success": curve}
+            "final_training_episode_success": final_training_success(rows)}
 
 
 def evaluate_split(policy, scenario, first: int, out_dir: Path, args) -> dict:
@@ -155,10 +160,8 @@ def evaluate_split(policy, scenario, first: int, out_dir: Path, args) -> dict:
     return {k: evaluation["metrics"][k]["mean"] for k in evaluation["metrics"]}
 
 
-def read_curve(run_dir: Path) -> float | None:
+def final_training_success(rows: list[dict]) -> float | None:
     """Mean in-training episode success over the last quarter of updates (NaN-free)."""
-    with open(run_dir / METRICS_FILE, newline="") as f:
-        rows = list(csv.DictReader(f))
     tail = [float(r["episode_success"]) for r in rows[-max(1, len(rows) // 4):]]
     tail = [x for x in tail if math.isfinite(x)]
     return float(np.mean(tail)) if tail else None
