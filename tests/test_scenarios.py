@@ -85,6 +85,8 @@ def test_registry_names():
         "cross",
         "singularity",
         "generalization",
+        "cross_dense",
+        "singularity_collinear",
     ]
 
 
@@ -220,8 +222,8 @@ def test_cross_layout():
     np.testing.assert_allclose(s.goals, 2 * c - s.starts, atol=1e-9)
 
 
-def test_singularity_layout():
-    s = get_scenario("singularity")
+def test_singularity_collinear_layout():
+    s = get_scenario("singularity_collinear")
     assert s.perturb == 0 and s.obstacle_perturb == 0 and s.shift > 0
     used = set()
     for a, b in zip(s.starts, s.goals, strict=True):

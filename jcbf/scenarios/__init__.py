@@ -19,11 +19,13 @@ from jcbf.scenarios.files import (
 from jcbf.scenarios.named import (
     NAMED_SCENARIOS,
     cross,
+    cross_dense,
     generalization,
     get_scenario,
     narrow_passage,
     poc,
     singularity,
+    singularity_collinear,
 )
 from jcbf.scenarios.types import (
     AGENT_RADIUS,
@@ -38,7 +40,8 @@ from jcbf.scenarios.types import (
 
 __all__ = [
     "AGENT_RADIUS", "MAX_STEPS", "NAMED_SCENARIOS", "OBSTACLE_RADIUS", "OPTIONAL_KEYS",
-    "REQUIRED_KEYS", "Scenario", "ScenarioError", "cross", "generalization", "get_scenario",
-    "load_scenario_file", "narrow_passage", "poc", "scenario_from_json", "scenario_to_json",
-    "singularity", "validate_scenario", "write_scenario_file",
+    "REQUIRED_KEYS", "Scenario", "ScenarioError", "cross", "cross_dense", "generalization",
+    "get_scenario", "load_scenario_file", "narrow_passage", "poc", "scenario_from_json",
+    "scenario_to_json", "singularity", "singularity_collinear", "validate_scenario",
+    "write_scenario_file",
 ]

@@ -109,21 +109,77 @@ def cross() -> Scenario:
     )
 
 
+def cross_dense() -> Scenario:
+    """8 agents, two per road, cross at a crossroads of 0.8 m wide roads."""
+    lanes = (0.35, -0.35)
+    north = [[x, 2.2] for x in lanes]
+    east = [[2.2, y] for y in lanes]
+    south = [[x, -2.2] for x in lanes]
+    west = [[-2.2, y] for y in lanes]
+    return _named(
+        "cross_dense",
+        starts=north + east + south + west,
+        goals=south + west + north + east,
+        obstacles=[[0.9, 0.9], [-0.9, 0.9], [-0.9, -0.9], [0.9, -0.9]],
+        perturb=0.05,
+        description="""
+            Dense crossroads (a harder Cross): 8 agents, two side by side (0.7 m apart) on
+            each of the N, E, S and W roads, go straight to the opposite side. Obstacles at
+            (+-0.9, +-0.9) leave roads 0.8 m wide, room for two agents abreast, so the four
+            streams must interleave in the 0.8 x 0.8 m centre. In our layout the best
+            collision-free fixed CBF solves `cross` in every episode; this variant is the
+            one where it does not. Starts and goals jitter by up to 0.05 m per axis.
+        """,
+    )
+
+
+# singularity: two lanes 1.2 m apart; each lane's obstacle (radius 0.5) is centred on it,
+# so the two obstacles' surfaces are 0.2 m apart, closed to an agent (0.3 m wide).
+_LANE_X = 0.6
+
+
 def singularity() -> Scenario:
-    """Start, obstacle centre and goal exactly collinear for each agent."""
+    """Two head-on pairs, each pair's straight line through an obstacle centre."""
+    a = _LANE_X
     return _named(
         "singularity",
+        starts=[[-a, 2.2], [a, -2.2], [a, 2.2], [-a, -2.2]],
+        goals=[[-a, -2.2], [a, 2.2], [a, -2.2], [-a, 2.2]],
+        obstacles=[[-a, 0.0], [a, 0.0]],
+        perturb=0.03,
+        description="""
+            Singularity (interacting): two lanes at x = -0.6 and x = 0.6, each with an
+            obstacle centred on it, so that every agent's straight line to its goal passes
+            through an obstacle centre (to within the jitter). On each lane two agents
+            travel head-on (0 down and 3 up on the left, 2 down and 1 up on the right), and
+            the agents on the same side start 1.2 m apart, within sensing range. The two
+            obstacles' surfaces are 0.2 m apart, too close for an agent to pass between
+            them, so each agent must leave its lane outwards while its neighbours' rows
+            push it back. Starts and goals jitter independently by up to 0.03 m per axis,
+            which breaks the mirror symmetry of `singularity_collinear`, but only a little.
+        """,
+    )
+
+
+def singularity_collinear() -> Scenario:
+    """Start, obstacle centre and goal exactly collinear for each agent (non-interacting)."""
+    return _named(
+        "singularity_collinear",
         starts=[[-1.2, 2.2], [1.2, -2.2]],
         goals=[[-1.2, -2.2], [1.2, 2.2]],
         obstacles=[[-1.2, 0.0], [1.2, 0.0]],
         shift=0.5,
         description="""
-            Singularity: each of 2 agents has an obstacle centred exactly on the straight
-            line from its start to its goal, the local minimum where a fixed CBF brakes the
-            agent head-on with no sideways component and it stalls in front of the obstacle.
-            Independent jitter would break the collinearity, so the seeded perturbation is
-            only a common shift of the whole layout (up to 0.5 m per axis); perturb and
-            obstacle_perturb are 0.
+            Collinear singularity: each of 2 agents has an obstacle centred exactly on the
+            straight line from its start to its goal, the local minimum where a fixed CBF
+            brakes the agent head-on with no sideways component and it stalls in front of
+            the obstacle. The agents stay more than sigma apart, so they never sense each
+            other, and the seeded perturbation is only a common shift of the whole layout
+            (up to 0.5 m per axis; perturb and obstacle_perturb are 0). Each agent's QP is
+            then mirror-symmetric about its line and strictly convex, so its solution has
+            no sideways component for *any* CBF parameters, fixed or online: no schedule
+            can leave the line, and this layout cannot separate the two. Kept as the
+            symmetric limit of `singularity`.
         """,
     )
 
@@ -156,6 +212,8 @@ NAMED_SCENARIOS: dict[str, Callable[[], Scenario]] = {
     "cross": cross,
     "singularity": singularity,
     "generalization": generalization,
+    "cross_dense": cross_dense,
+    "singularity_collinear": singularity_collinear,
 }
 
 
