@@ -1,26 +1,33 @@
-"""Feasibility (paper Fig. 4): online CBFs vs the best fixed CBF of an exhaustive grid
-search on `narrow_passage`, `cross` and `singularity`.
+"""Feasibility (paper Fig. 4), tested fairly: online CBFs vs the best fixed CBF of an
+exhaustive grid search on `narrow_passage`, `cross`, `cross_dense` and `singularity`.
 
     python experiments/feasibility.py [--quick] [--scenarios NAME ...] \
-        [--runs-dir DIR | --run RUN_DIR] [--seeds 20] [--grid 10 10] [--updates U] \
-        [--num-envs E] [--num-steps T] [--seed S] [--max-steps N] [--out results/feasibility]
+        [--runs-dir DIR | --run RUN_DIR] [--train-seeds 0,1,2] [--updates U] \
+        [--curve-every U] [--seeds 20] [--search-first-seed 1000] [--test-first-seed 0] \
+        [--grid 10 10] [--num-envs E] [--num-steps T] [--max-steps N] \
+        [--out results/feasibility]
 
 For each scenario:
 
-1. Train the online CBF policy on it into OUT/<scenario>/run (jcbf.train's defaults at the
-   given scale; a complete run of the same config there is reused, an interrupted one
-   finished); or use DIR/<scenario> of `--runs-dir` as it is; or one run folder `--run`
-   for every scenario (the GNN runs on any number of agents and obstacles).
-2. Grid-search the fixed CBF (jcbf.sweep: zeta geometric over [0.1, 10], eta linear over
-   [1, 2], zeta_a = zeta_o, eta_a = eta_o; the best has the highest mean episode success,
-   then SPL) on seeds 0..S-1, in one compiled call.
-3. Play the online policy on the same seeds.
+1. Grid-search the fixed CBF (jcbf.sweep: zeta geometric over [0.1, 10], eta linear over
+   [1, 2], zeta_a = zeta_o, eta_a = eta_o) on the *search* seeds 1000..1019, and take the
+   best by both rankings: collision-free (among the combinations none of whose search
+   episodes overlaps deeper than 1 mm, the highest episode success, then SPL: the
+   experiment's baseline) and success (colliding or not, as the paper's search reads).
+2. Train the online CBF with every training seed into OUT/<scenario>/run/seed<k>
+   (jcbf.train's defaults at the given scale; complete runs of the same config are
+   reused, interrupted ones finished), checkpointing every --curve-every updates; or use
+   DIR/<scenario> of `--runs-dir`, or `--run` for every scenario, as one seed.
+3. Learning curves: every checkpoint's mean action on the search seeds; the training
+   minutes to the first point with episode success >= 0.9 and < 0.1 deep collisions.
+4. Test every method on the *test* seeds 0..19, disjoint from the search seeds: the
+   online CBF with its mean action and with sampled actions, and both best fixed CBFs.
 
-Writes in OUT: config.json (first), summary.md (per scenario, online vs best fixed),
-results.json, and per scenario OUT/<scenario>/: the sweep's sweep.json, best.json,
-best_rollout.npz and heatmap.png; online/ and best_fixed/ eval folders (eval.json and one
-rollout file per seed); online.png and best_fixed.png (seed-0 trajectories, Fig. 4);
-results.json.
+Nothing is chosen on the test seeds. Writes in OUT: config.json (first), summary.md,
+results.json, and per scenario OUT/<scenario>/: search/ (the sweep: sweep.json with
+both seed ranges, best.json, best_rollout.npz, heatmap.png), the eval folders online/
+(training seed 0's mean action), best_fixed/, best_fixed_success/, online.png and
+best_fixed.png (first test seed's trajectories, Fig. 4), curves.png, results.json.
 """
 
 from __future__ import annotations
@@ -30,86 +37,116 @@ import sys
 from pathlib import Path
 
 from jcbf import paper as ex
-from jcbf import plot, sweep
+from jcbf import plot
 from jcbf.cli import experiments as excli
 from jcbf.cli.common import cli_main
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.config import to_jsonable
 from jcbf.scenarios import get_scenario
+from jcbf.sweep import RANK_CRITERIA
 
-SCENARIOS = ("narrow_passage", "cross", "singularity")
-LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF"}
+SCENARIOS = ("narrow_passage", "cross", "cross_dense", "singularity")
+LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF (collision-free rank)",
+          "best_fixed_success": "best fixed CBF (success rank)"}
 
 
 def build_parser() -> excli.ExperimentParser:
     parser = excli.ExperimentParser(prog="python experiments/feasibility.py",
-                                 description=__doc__.split("\n\n")[0],
-                                 epilog=excli.scale_epilog(grid=True))
+                                    description=__doc__.split("\n\n")[0],
+                                    epilog=excli.scale_epilog(grid=True))
     excli.add_scale_arguments(parser, default_out="results/feasibility", grid=True)
     parser.add_argument("--scenarios", nargs="+", metavar="NAME", default=list(SCENARIOS),
                         help=f"scenarios to run (default: {' '.join(SCENARIOS)})")
     runs = parser.add_mutually_exclusive_group()
     runs.add_argument("--runs-dir", metavar="DIR", default=None,
-                      help="use the trained run folders DIR/<scenario> instead of training")
+                      help="use the trained run folders DIR/<scenario> (one training seed "
+                           "each) instead of training")
     runs.add_argument("--run", metavar="RUN_DIR", default=None,
                       help="use this one trained run folder for every scenario")
     return parser
 
 
-def run_scenario(name: str, scale: ex.Scale, seeds: list[int], policy: ex.TrainedPolicy,
-                 out: Path) -> dict:
-    """Sweep, online evaluation and outputs of one scenario; returns its results."""
+def run_scenario(name: str, scale: ex.Scale, search_seeds: list[int], test_seeds: list[int],
+                 given: ex.TrainedPolicy | None, out: Path, progress: bool) -> dict:
+    """Search, training, curves, tests and outputs of one scenario; returns its results."""
     scenario = get_scenario(name)
-    num_zeta, num_eta = scale.grid
-    zetas, etas = sweep.grid_axes(num_zeta=num_zeta, num_eta=num_eta)
-    grid = sweep.parameter_grid(num_zeta=num_zeta, num_eta=num_eta)
-    result = sweep.run_sweep(scenario, grid, seeds, policy.controller, scale.max_steps,
-                             log=ex.log)
-    _, best = sweep.write_sweep(result, out, scenario_name=name, zetas=zetas, etas=etas,
-                                solver=policy.controller.solver.name)
-    fixed = ex.evaluation_from_sweep(result, best, "best_fixed")
-    ex.log(f"{name}: best fixed CBF {ex.format_cbf_params(fixed.cbf_params)}; online CBF on "
-           f"{len(seeds)} seeds...")
-    online = ex.evaluate_online(policy, scenario, seeds, scale.max_steps)
-    methods = [online, fixed]
+    controller = (given.controller if given is not None
+                  else ex.train_config(name, scale).controller)
+    fixed = ex.fixed_baselines(scenario, name, scale.grid, search_seeds, test_seeds,
+                               controller, out / "search", scale.max_steps)
+    if given is not None:
+        learned = ex.evaluate_learned([given], scenario, search_seeds, test_seeds,
+                                      scale.max_steps)
+    else:
+        learned = ex.train_learned_row(
+            lambda seed: ex.train_config(name, scale, seed), scenario, out / "run",
+            scale.train_seeds, search_seeds, test_seeds, curve_every=scale.curve_every,
+            max_steps=scale.max_steps, progress=progress)
+    first = learned.mean[0]
+    methods = [first, *fixed.tested.values()]
     for ev in methods:
-        ex.write_evaluation(ev, out / ev.method, meta={"scenario": name, **policy.describe()})
-        plot.plot_rollout(ev.record(seeds[0]), out / f"{ev.method}.png",
-                          title=f"{name}, {LABELS[ev.method]}, seed {seeds[0]}")
-    results = {"experiment": "feasibility", "scenario": name, "seeds": seeds,
-               "grid": [num_zeta, num_eta], "best_index": best, "policy": policy.describe(),
-               "methods": ex.method_results(methods)}
+        ex.write_evaluation(ev, out / ev.method,
+                            meta={"scenario": name, **learned.policies[0].describe()})
+        plot.plot_rollout(ev.record(test_seeds[0]), out / f"{ev.method}.png",
+                          title=f"{name}, {LABELS[ev.method]}, seed {test_seeds[0]}")
+    plot.plot_quality_curves({f"training seed {s}": c for s, c in
+                              zip(learned.train_seeds, learned.curves, strict=True)},
+                             out / "curves.png", threshold=ex.QUALITY,
+                             title=f"{name}: online CBF, mean action")
+    cf = fixed.tested.get("best_fixed")
+    online = learned.summary("mean")
+    verdict = ex.claim_verdict(online["episode_success"]["mean"],
+                               online["deep_collisions"]["mean"],
+                               None if cf is None else cf.summary["episode_success"]["mean"])
+    results = {"experiment": "feasibility", "scenario": name, "search_seeds": search_seeds,
+               "test_seeds": test_seeds, "grid": list(scale.grid), "verdict": verdict,
+               "fixed": fixed.results(), "online": learned.results(),
+               "methods": ex.method_results(list(fixed.tested.values()))}
     ex.write_json(out / ex.RESULTS_FILE, results, "results file")
-    return {"results": results, "methods": methods, "policy": policy}
+    return {"results": results, "learned": learned, "fixed": fixed, "verdict": verdict}
 
 
-def summary_text(per_scenario: dict[str, dict], seeds: list[int], scale: ex.Scale) -> str:
-    header = ["scenario", "method", "CBF parameters (zeta_a, zeta_o, eta_a, eta_o)"]
-    header += [ex.metric_label(c) for c in ex.TABLE_METRICS]
-    rows = []
-    for name, item in per_scenario.items():
-        for ev in item["methods"]:
-            rows.append([name, LABELS[ev.method], ex.format_cbf_params(ev.cbf_params)]
-                        + ex.metric_table_rows(ev.summary))
-    policies = "\n".join(f"- `{name}`: {ex.describe_policy(item['policy'])}"
-                         for name, item in per_scenario.items())
-    cap = "" if scale.max_steps is None else f", episodes capped at {scale.max_steps} steps"
+def scenario_text(name: str, item: dict) -> str:
+    fixed = item["fixed"]
+    baselines = [(LABELS[m], ev) for m, ev in fixed.tested.items()]
+    missing = [LABELS[m] for m in ex.FIXED_METHODS if m not in fixed.tested]
+    return (f"### `{name}`: {item['verdict']}\n\n"
+            + ex.comparison_table(item["learned"], baselines, missing))
+
+
+def summary_text(per_scenario: dict[str, dict], search: list[int], test: list[int],
+                 scale: ex.Scale) -> str:
+    cap = "" if scale.max_steps is None else f" Episodes capped at {scale.max_steps} steps."
+    item = next(iter(per_scenario.values()))
+    policy = item["learned"].policies[0]
     return (f"## Feasibility (paper Fig. 4): online vs best fixed CBF\n\n"
             f"Best fixed CBF: exhaustive grid search over {scale.grid[0]} x {scale.grid[1]} "
-            f"(zeta, eta) in [0.1, 10] x [1, 2] (highest mean episode success, then SPL), on "
-            f"the same seeds as the online policy. Mean ± std over seeds "
-            f"{seeds[0]}..{seeds[-1]}{cap}.\n\n{policies}\n\n"
-            + ex.markdown_table(header, rows))
+            f"(zeta, eta) in [0.1, 10] x [1, 2] on the search seeds {search[0]}..{search[-1]};"
+            f" collision-free rank: {RANK_CRITERIA['collision-free']}; success rank: "
+            f"{RANK_CRITERIA['success']}. Online CBF: {len(item['learned'].train_seeds)} "
+            f"training seeds of {policy.config.updates} PPO updates of "
+            f"{policy.config.ppo.num_envs} x {policy.config.ppo.num_steps} steps; its rows "
+            f"are the mean ± std across training seeds of each seed's test mean. Every row "
+            f"is tested on seeds {test[0]}..{test[-1]}; time to {ex.QUALITY:g}: training "
+            f"minutes (updates only) to the first checkpoint reaching it on the search "
+            f"seeds with < 0.1 collisions deeper than 1 mm per episode.{cap}\n\n"
+            + "\n".join(scenario_text(n, it) for n, it in per_scenario.items()))
 
 
-def run_location(args, out: Path, name: str) -> Path:
-    """Where the run of scenario `name` comes from (or is trained into)."""
+def given_runs(args, names: list[str]) -> dict[str, ex.TrainedPolicy]:
+    """scenario -> its run of --run / --runs-dir (loaded before any work); {} to train."""
     if args.run is not None:
-        return Path(args.run)
-    if args.runs_dir is not None:
-        return Path(args.runs_dir) / name
-    return out / name / "run"
+        shared = ex.load_run(args.run)
+        return {name: shared for name in names}
+    if args.runs_dir is None:
+        return {}
+    given = {}
+    for name in names:
+        if not (Path(args.runs_dir) / name).is_dir():
+            raise InputError(f"--runs-dir: '{args.runs_dir}' has no run folder '{name}'")
+        given[name] = ex.load_run(Path(args.runs_dir) / name, field="runs_dir")
+    return given
 
 
 @cli_main(flags=excli.FLAGS)
@@ -119,48 +156,36 @@ def main(argv: list[str] | None = None) -> int:
     names = list(dict.fromkeys(args.scenarios))
     for name in names:
         get_scenario(name)  # unknown names: one-line error before any work
-    seeds = excli.seed_range(0, scale.seeds)
-    sweep.grid_axes(num_zeta=scale.grid[0], num_eta=scale.grid[1])
+    search_seeds, test_seeds = excli.split_seeds(args, scale)
     out = Path(args.out)
     check_writable(out / ex.CONFIG_FILE, "output folder (--out)")
-    shared = ex.load_run(args.run) if args.run else None
-    given = {}  # scenario -> its run of --runs-dir, loaded before any work
-    if args.runs_dir is not None:
-        for name in names:
-            if not (Path(args.runs_dir) / name).is_dir():
-                raise InputError(f"--runs-dir: '{args.runs_dir}' has no run folder '{name}'")
-            given[name] = ex.load_run(Path(args.runs_dir) / name, field="runs_dir")
-    configs = {name: ex.train_config(name, scale, args.seed) for name in names}
+    given = given_runs(args, names)
     ex.write_json(out / ex.CONFIG_FILE, {
         "experiment": "feasibility (paper Fig. 4)",
         "argv": sys.argv[1:] if argv is None else argv, "scale": to_jsonable(scale),
-        "scenarios": names, "seeds": seeds,
-        "runs": {name: str(run_location(args, out, name)) for name in names},
-        "train_configs": {name: to_jsonable(shared.config if shared else
-                                            given[name].config if given else c)
-                          for name, c in configs.items()},
-        "best_criterion": sweep.BEST_CRITERION,
+        "scenarios": names, "search_seeds": search_seeds, "test_seeds": test_seeds,
+        "runs": {name: str(given[name].run_dir) if given else str(out / name / "run")
+                 for name in names},
+        "train_configs": {name: to_jsonable(given[name].config if given else
+                                            ex.train_config(name, scale, seed))
+                          for name in names for seed in scale.train_seeds[:1]},
+        "rankings": {m: RANK_CRITERIA[r] for m, r in ex.FIXED_METHODS.items()},
     }, "config file")
 
-    per_scenario = {}
-    for name in names:
-        if shared is not None:
-            policy = shared
-        elif given:
-            policy = given[name]
-        else:
-            policy = ex.train_or_load(configs[name], get_scenario(name), out / name / "run",
-                                      progress=not args.no_progress)
-        per_scenario[name] = run_scenario(name, scale, seeds, policy, out / name)
-
+    per_scenario = {name: run_scenario(name, scale, search_seeds, test_seeds, given.get(name),
+                                       out / name, progress=not args.no_progress)
+                    for name in names}
     ex.write_json(out / ex.RESULTS_FILE, {
-        "experiment": "feasibility", "seeds": seeds,
+        "experiment": "feasibility", "search_seeds": search_seeds, "test_seeds": test_seeds,
         "scenarios": {n: item["results"] for n, item in per_scenario.items()}},
         "results file")
-    ex.write_text(out / ex.SUMMARY_FILE, summary_text(per_scenario, seeds, scale), "summary")
+    ex.write_text(out / ex.SUMMARY_FILE,
+                  summary_text(per_scenario, search_seeds, test_seeds, scale), "summary")
     print(json.dumps({"out": str(out), **{
-        f"{n}/{ev.method}": ev.summary["episode_success"]["mean"]
-        for n, item in per_scenario.items() for ev in item["methods"]}}, sort_keys=True))
+        f"{n}/{key}": value for n, item in per_scenario.items() for key, value in (
+            ("online", item["learned"].summary("mean")["episode_success"]["mean"]),
+            *((m, ev.summary["episode_success"]["mean"])
+              for m, ev in item["fixed"].tested.items()))}}, sort_keys=True))
     return 0
 
 

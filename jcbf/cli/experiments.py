@@ -10,6 +10,7 @@ from jcbf.common.errors import InputError
 from jcbf.common.validate import check_int, check_seed
 from jcbf.common.validate import seed_range as _seed_range
 from jcbf.paper.scale import CPU_SCALE, QUICK_SCALE, Scale
+from jcbf.paper.seeds import SEARCH_FIRST_SEED, TEST_FIRST_SEED, check_disjoint
 
 # Library fields whose flag in the experiment scripts is not simply --field-name
 # (``@cli_main(flags=FLAGS)``): the scripts set num_envs and num_steps, not minibatches.
@@ -52,7 +53,8 @@ class ExperimentParser(argparse.ArgumentParser):
 
 def add_scale_arguments(parser: argparse.ArgumentParser, *, default_out: str,
                         grid: bool = False, seeds_help: str | None = None) -> None:
-    """--quick, --updates, --num-envs, --num-steps, --seed, --seeds, [--grid],
+    """--quick, --updates, --num-envs, --num-steps, --train-seeds, --curve-every, --seeds,
+    --search-first-seed, --test-first-seed, [--grid],
     --max-steps, --out and --no-progress."""
     c, q = CPU_SCALE, QUICK_SCALE
     parser.add_argument("--quick", action="store_true",
@@ -66,10 +68,22 @@ def add_scale_arguments(parser: argparse.ArgumentParser, *, default_out: str,
     parser.add_argument("--num-steps", type=int, default=None,
                         help=f"rollout steps per update (default {c.num_steps}; "
                              f"--quick {q.num_steps})")
-    parser.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    parser.add_argument("--train-seeds", default=None, metavar="K,K,...",
+                        help="PPO seeds of each learned row (default "
+                             f"{','.join(map(str, c.train_seeds))}; --quick "
+                             f"{','.join(map(str, q.train_seeds))})")
+    parser.add_argument("--curve-every", type=int, default=None, metavar="U",
+                        help="learning-curve spacing in updates, evaluated on the search "
+                             f"seeds (default {c.curve_every}; --quick {q.curve_every})")
     parser.add_argument("--seeds", type=int, default=None,
-                        help=seeds_help or f"evaluation episodes per method, seeds 0..S-1 "
-                                           f"(default {c.seeds}; --quick {q.seeds})")
+                        help=seeds_help or f"episodes per seed range: search seeds "
+                        f"{SEARCH_FIRST_SEED}.. (grid search, learning curves) and test "
+                        f"seeds {TEST_FIRST_SEED}.. (the tables) (default {c.seeds}; "
+                        f"--quick {q.seeds})")
+    parser.add_argument("--search-first-seed", type=int, default=SEARCH_FIRST_SEED,
+                        help=f"first search seed (default {SEARCH_FIRST_SEED})")
+    parser.add_argument("--test-first-seed", type=int, default=TEST_FIRST_SEED,
+                        help=f"first test seed (default {TEST_FIRST_SEED})")
     if grid:
         parser.add_argument("--grid", type=int, nargs=2, metavar=("NZ", "NE"), default=None,
                             help=f"fixed-CBF grid: zeta and eta values (default {c.grid[0]} "
@@ -101,8 +115,38 @@ def resolve_scale(args: argparse.Namespace) -> Scale:
     max_steps = getattr(args, "max_steps", None)
     values["max_steps"] = (base.max_steps if max_steps is None
                            else check_int("--max-steps", max_steps, 1))
-    check_seed("--seed", getattr(args, "seed", 0))
+    values["train_seeds"] = (base.train_seeds if getattr(args, "train_seeds", None) is None
+                             else parse_seed_list(args.train_seeds, "--train-seeds"))
+    every = getattr(args, "curve_every", None)
+    values["curve_every"] = (base.curve_every if every is None
+                             else check_int("--curve-every", every, 1))
     return Scale(**values)
+
+
+def parse_seed_list(text: str, flag: str) -> tuple[int, ...]:
+    """'0,1,2' -> (0, 1, 2), distinct seeds in [0, 2**32), or InputError naming `flag`."""
+    seeds = []
+    for item in (x.strip() for x in str(text).split(",")):
+        try:
+            value = int(item)
+        except ValueError:
+            raise InputError(f"{flag}: {item!r} is not an integer seed") from None
+        seeds.append(check_seed(flag, value))
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"{flag}: seeds repeat in {text!r}")
+    return tuple(seeds)
+
+
+def split_seeds(args: argparse.Namespace, scale: Scale) -> tuple[list[int], list[int]]:
+    """(search seeds, test seeds) of the parsed flags: `scale.seeds` of each, from
+    --search-first-seed and --test-first-seed; InputError when they overlap."""
+    search = seed_range(args.search_first_seed, scale.seeds, "--search-first-seed", "--seeds")
+    test = seed_range(args.test_first_seed, scale.seeds, "--test-first-seed", "--seeds")
+    try:
+        check_disjoint(search, test)
+    except InputError as err:
+        raise InputError(f"--search-first-seed / --test-first-seed: {err.detail}") from None
+    return search, test
 
 
 def seed_range(first: int, count: int, first_flag: str = "--first-seed",

@@ -9,12 +9,26 @@ Fig. 5; ``summary.py``; ``make experiments``).
   ``python -m jcbf.train``), resumes it when it is an interrupted run of the same config,
   or loads it when it is complete; :func:`load_run` loads any run folder as it is;
 * :mod:`~jcbf.paper.methods`: the methods on shared seeds, each an :class:`Evaluation`;
+* :mod:`~jcbf.paper.seeds`: the search (1000..), test (0..) and training seeds;
+* :mod:`~jcbf.paper.fixed`: the best fixed CBF by both rankings, searched on the search
+  seeds and tested on the test seeds;
+* :mod:`~jcbf.paper.learned`: a learned row, several training seeds, learning curves on
+  the search seeds, mean and sampled test evaluations, time to 0.9 success;
 * :mod:`~jcbf.paper.reports`: results.json, Markdown tables, Fig. 2's trace extremes,
   results/summary.md.
 """
 
 from jcbf.common.files import plain_json as jsonable
 from jcbf.common.files import write_json, write_text
+from jcbf.paper.fixed import FIXED_METHODS, FixedBaselines, fixed_baselines
+from jcbf.paper.learned import (
+    QUALITY,
+    LearnedRow,
+    across_seeds,
+    evaluate_learned,
+    format_time_to_quality,
+    train_learned_row,
+)
 from jcbf.paper.methods import (
     Evaluation,
     evaluate_fixed,
@@ -27,6 +41,10 @@ from jcbf.paper.methods import (
 from jcbf.paper.reports import (
     CONFIG_FILE,
     EXPERIMENTS,
+    FAIR_LABELS,
+    FAIR_METRICS,
+    claim_verdict,
+    comparison_table,
     METRIC_LABELS,
     RESULTS_FILE,
     SUMMARY_FILE,
@@ -44,9 +62,20 @@ from jcbf.paper.reports import (
 )
 from jcbf.paper.runs import TrainedPolicy, load_run, log, train_or_load
 from jcbf.paper.scale import CPU_SCALE, QUICK_SCALE, Scale, train_config
+from jcbf.paper.seeds import (
+    SEARCH_FIRST_SEED,
+    TEST_FIRST_SEED,
+    TRAIN_SEEDS,
+    check_disjoint,
+    split_seeds,
+)
 from jcbf.train.run_folder import config_differences
 
 __all__ = [
+    "FIXED_METHODS", "QUALITY", "SEARCH_FIRST_SEED", "TEST_FIRST_SEED", "TRAIN_SEEDS",
+    "FixedBaselines", "LearnedRow", "across_seeds", "check_disjoint", "evaluate_learned",
+    "fixed_baselines", "format_time_to_quality", "split_seeds", "train_learned_row",
+    "FAIR_LABELS", "FAIR_METRICS", "claim_verdict", "comparison_table",
     "CONFIG_FILE", "CPU_SCALE", "EXPERIMENTS", "METRIC_LABELS", "QUICK_SCALE", "RESULTS_FILE",
     "SUMMARY_FILE", "TABLE_METRICS", "Evaluation", "Scale", "TrainedPolicy",
     "config_differences", "describe_policy", "evaluate_fixed", "evaluate_online",

@@ -13,6 +13,7 @@ import numpy as np
 from jcbf.common.errors import InputError
 from jcbf.common.files import write_text
 from jcbf.config import CBF_PARAM_NAMES
+from jcbf.paper.learned import QUALITY, LearnedRow, format_time_to_quality
 from jcbf.paper.methods import Evaluation
 from jcbf.paper.runs import TrainedPolicy
 
@@ -141,3 +142,55 @@ def write_overall_summary(results_dir: str | Path,
         else:
             parts.append(f"## {name}\n\nNot run: no `{path}`.\n")
     return write_text(results_dir / SUMMARY_FILE, "\n".join(parts), "summary")
+
+
+# The comparison tables of the fair experiments (issue 13), in order.
+FAIR_METRICS = ("episode_success", "success", "spl", "pct_speed", "deep_collisions",
+                "min_clearance")
+FAIR_LABELS = {"episode_success": "episode success", "success": "agents reaching",
+               "spl": "SPL", "pct_speed": "PCTSpeed",
+               "deep_collisions": "collisions > 1 mm / episode",
+               "min_clearance": "min clearance (m)"}
+
+
+def comparison_table(learned: LearnedRow | None, baselines: Sequence[tuple[str, Evaluation]],
+                     missing: Sequence[str] = ()) -> str:
+    """The table of one scenario: the learned row (mean action, then sampled; mean ± std
+    across training seeds of the per-seed test means; time to quality) and the baselines
+    (label, Evaluation; mean ± std over the test episodes); `missing`: baseline labels
+    with nothing to play (e.g. no collision-free combination)."""
+    header = ["method", "spread over", "CBF parameters (" + ", ".join(CBF_PARAM_NAMES) + ")"]
+    header += [FAIR_LABELS[m] for m in FAIR_METRICS] + [f"time to {QUALITY:g} (search seeds)"]
+    rows = []
+    if learned is not None:
+        seeds = f"{len(learned.train_seeds)} training seeds"
+        ttq = format_time_to_quality(learned.quality)
+        for which, label in (("mean", "online CBF (mean action)"),
+                             ("sampled", "online CBF (sampled actions)")):
+            rows.append([label, seeds, "learned"]
+                        + metric_table_rows(learned.summary(which), FAIR_METRICS)
+                        + [ttq if which == "mean" else "-"])
+    for label, ev in baselines:
+        rows.append([label, f"{len(ev.seeds)} test episodes", format_cbf_params(ev.cbf_params)]
+                    + metric_table_rows(ev.summary, FAIR_METRICS) + ["-"])
+    for label in missing:
+        rows.append([label, "-", "none qualifies"] + ["-"] * (len(FAIR_METRICS) + 1))
+    return markdown_table(header, rows)
+
+
+def claim_verdict(online_success: float, online_deep: float, fixed_success: float | None,
+                  fail_below: float = 0.3, quality: float = QUALITY,
+                  max_deep: float = 0.1) -> str:
+    """The feasibility claim on one scenario, from test means: 'holds' (the best
+    collision-free fixed CBF fails, <= fail_below or none, and the online CBF reaches
+    `quality` with < max_deep deep collisions per episode), 'partly' (it fails and the
+    online CBF beats it, without reaching the goal), 'does not hold here', or 'not
+    tested' (the fixed CBF does not fail: the scenario cannot show the claim)."""
+    fixed = 0.0 if fixed_success is None else fixed_success
+    if fixed > fail_below:
+        return "not tested (the best collision-free fixed CBF does not fail here)"
+    if online_success >= quality and online_deep < max_deep:
+        return "holds"
+    if online_success > fixed and online_deep < max_deep:
+        return "partly"
+    return "does not hold here"

@@ -9,6 +9,7 @@
 * :mod:`~jcbf.plot.traces`: :func:`plot_agent_trace`, one agent's parameters with dashed
   bounds (Fig. 2b-c);
 * :mod:`~jcbf.plot.curves`: :func:`plot_learning_curve`, training curves;
+  :func:`plot_quality_curves`, held-out success against training minutes;
 * :mod:`~jcbf.plot.heatmap`: :func:`plot_sweep_heatmap`, success and SPL over the grid
   search's (zeta, eta) grid;
 * :mod:`~jcbf.plot.bars`: :func:`plot_metric_bars`, mean ± std metrics of several
@@ -28,7 +29,7 @@ nothing ever opens a window. The command line, ``python -m jcbf.plot``, is
 
 from jcbf.plot.animate import RolloutAnimation, animate_rollout
 from jcbf.plot.bars import plot_metric_bars
-from jcbf.plot.curves import plot_learning_curve
+from jcbf.plot.curves import plot_learning_curve, plot_quality_curves
 from jcbf.plot.heatmap import plot_sweep_heatmap
 from jcbf.plot.html import viewer_html, write_viewer
 from jcbf.plot.layout import plot_scenario
@@ -40,6 +41,7 @@ __all__ = [
     "animate_rollout",
     "plot_agent_trace",
     "plot_learning_curve",
+    "plot_quality_curves",
     "plot_metric_bars",
     "plot_rollout",
     "plot_scenario",

@@ -50,3 +50,28 @@ def plot_learning_curve(rows: list[Mapping[str, float]], out_path: str | os.Path
     if title:
         fig.suptitle(title)
     return save_png(fig, out_path)
+
+
+def plot_quality_curves(curves: Mapping[str, list[Mapping[str, float]]],
+                        out_path: str | os.PathLike, threshold: float | None = None,
+                        title: str | None = None) -> Path:
+    """Held-out episode success against training minutes, one line per training seed.
+
+    curves: label -> points with "minutes" and "episode_success" (the learning curves of
+    :func:`jcbf.paper.learned.learning_curve`); threshold: a dashed goal line.
+    """
+    fig = new_figure((6.0, 3.6))
+    ax = fig.subplots()
+    for k, (label, points) in enumerate(curves.items()):
+        minutes = [float(p["minutes"]) for p in points]
+        success = [float(p["episode_success"]) for p in points]
+        ax.plot(minutes, success, marker="o", ms=3, color=f"C{k}", label=label)
+    if threshold is not None:
+        ax.axhline(threshold, color="k", ls="--", lw=0.8, label=f"goal {threshold:g}")
+    ax.set_xlabel("training minutes (updates only)")
+    ax.set_ylabel("episode success, search seeds")
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=8, loc="best")
+    if title:
+        ax.set_title(title, fontsize=10)
+    return save_png(fig, out_path)

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from jcbf.common.errors import InputError
 from jcbf.common.files import finite_or_none, write_json
 from jcbf.config import ETA_RANGE, ZETA_RANGE
 from jcbf.plot import plot_sweep_heatmap, write_viewer
@@ -84,11 +85,16 @@ def sweep_entries(grid: np.ndarray, summary: Mapping[str, Mapping[str, np.ndarra
 def write_sweep(result: SweepResult, out: str | Path, *, scenario_name: str, zetas, etas,
                 zeta_range: Sequence[float] = ZETA_RANGE, eta_range: Sequence[float] = ETA_RANGE,
                 solver: str = "exact", html: bool = False, rank: str = "success",
-                tolerance: float = COLLISION_TOLERANCE
+                tolerance: float = COLLISION_TOLERANCE,
+                test_seeds: Sequence[int] | None = None
                 ) -> tuple[list[dict[str, Any]], int | None]:
     """Write a grid sweep's outputs into `out`: sweep.json, best.json, best_rollout.npz (the
     best combination's first-seed episode; with `html`, its viewer best_rollout.html) and
     heatmap.png.
+
+    `test_seeds`: the seeds on which the chosen combination will be tested, recorded in
+    sweep.json beside the search seeds; they must not overlap the sweep's seeds (an
+    InputError naming ``test_seeds``), so a baseline is never tuned on a test layout.
 
     `result` must come from :func:`run_sweep` on ``parameter_grid(zeta_range, eta_range,
     len(zetas), len(etas))`` (zetas, etas from :func:`grid_axes`). The best combination is
@@ -105,6 +111,13 @@ def write_sweep(result: SweepResult, out: str | Path, *, scenario_name: str, zet
         raise ValueError(f"the sweep has {result.grid.shape[0]} combinations, the axes "
                          f"{num_zeta} x {num_eta}")
     seeds = list(result.seeds)
+    if test_seeds is not None:
+        test_seeds = [int(s) for s in test_seeds]
+        overlap = sorted(set(seeds) & set(test_seeds))
+        if overlap:
+            raise InputError.for_field(
+                "test_seeds", f"overlap the search seeds {seeds[0]}..{seeds[-1]} (e.g. "
+                f"{overlap[0]}): a baseline must not be tuned on its test layouts")
     summary = result.summary
     entries = sweep_entries(result.grid, summary)
     by_rank = {r: best_index(summary, r, tolerance) for r in RANKS}
@@ -112,6 +125,8 @@ def write_sweep(result: SweepResult, out: str | Path, *, scenario_name: str, zet
     sweep = {
         "scenario": scenario_name,
         "seeds": seeds,
+        "search_seeds": seeds,
+        "test_seeds": test_seeds,
         "grid": [num_zeta, num_eta],
         "grid_order": GRID_ORDER,
         "zeta_range": [float(v) for v in zeta_range],
