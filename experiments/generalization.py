@@ -1,31 +1,33 @@
-"""Generalisation (paper Fig. 5): online vs best fixed vs random CBFs on randomly shifted
-layouts of `generalization` (8 obstacles, 750 steps).
+"""Generalisation (paper Fig. 5), tested fairly: online vs best fixed vs random CBFs on
+randomly shifted layouts of `generalization` (8 obstacles, 750 steps).
 
-    python experiments/generalization.py [--quick] [--run RUN_DIR] [--seeds 20] \
-        [--grid 10 10] [--search-first-seed 1000] [--test-seeds 20] [--test-first-seed 0] \
-        [--updates U] [--num-envs E] [--num-steps T] [--seed S] [--max-steps N] \
-        [--out results/generalization]
+    python experiments/generalization.py [--quick] [--run RUN_DIR] [--train-seeds 0,1,2] \
+        [--updates U] [--curve-every U] [--seeds 20] [--search-first-seed 1000] \
+        [--test-first-seed 0] [--grid 10 10] [--num-envs E] [--num-steps T] \
+        [--max-steps N] [--out results/generalization]
 
-1. Train the online CBF policy on `generalization` into OUT/run (jcbf.train's defaults at
-   the given scale; a complete run of the same config there is reused, an interrupted one
-   finished), or use `--run RUN_DIR` as it is.
-2. Grid-search the fixed CBF (jcbf.sweep, as in the feasibility experiment) on the search
-   seeds SEARCH..SEARCH+S-1 (default 1000..1019).
-3. Test online, the best fixed and the random CBF (parameters redrawn uniformly every 10
-   steps) on the test seeds TEST..TEST+K-1 (default 0..19, the paper's 20 random
-   initialisations).
+1. Grid-search the fixed CBF (jcbf.sweep, as in the feasibility experiment, both
+   rankings) on the search seeds 1000..1019.
+2. Train the online CBF with every training seed into OUT/run/seed<k> (or use `--run
+   RUN_DIR` as one seed); learning curves on the search seeds.
+3. Test the online CBF (mean and sampled actions), both best fixed CBFs and the random
+   CBF (parameters redrawn uniformly every 10 steps) on the test seeds 0..19 (the paper's
+   20 random initialisations), disjoint from the search seeds.
 
 The random shift of the paper is the scenario's own seeded perturbation (starts, goals and
 obstacles each move by up to 0.3 m per axis, env.reset with jax.random.PRNGKey(seed)), so
-each seed is one shifted layout; the search and test seeds must not overlap, so the fixed
-CBF is never tuned on a test layout. Training draws its layouts from the PPO key stream of
-the training seed, not from PRNGKey(test seed).
+each seed is one shifted layout. Training draws its layouts from the PPO key stream of the
+training seed, not from PRNGKey(test seed).
 
-Writes in OUT: config.json (first), results.json (mean/std and per-episode values of every
-metric per method), bars.png (SPL and PCTSpeed, mean ± std, Fig. 5b), summary.md,
-online.png (first test seed's trajectories, Fig. 5a), search/ (the sweep: sweep.json,
-best.json, best_rollout.npz, heatmap.png), and the eval folders online/, best_fixed/,
-random/ (eval.json and one rollout file per test seed).
+The paper's Fig. 5b claim compares means *and* spreads over layouts, so besides the
+across-training-seed table, summary.md gives each method's mean ± std over test episodes
+(the online CBF's pooled over its training seeds) and checks the claim on them.
+
+Writes in OUT: config.json (first), results.json (every method's per-episode values; the
+learned row's curves and per-seed tests), bars.png (SPL and PCTSpeed, mean ± std over
+test episodes, Fig. 5b), curves.png, summary.md, online.png (first test seed's
+trajectories, Fig. 5a), search/ (the sweep), and the eval folders online/ (training seed
+0), best_fixed/, best_fixed_success/, random/.
 """
 
 from __future__ import annotations
@@ -34,39 +36,59 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from jcbf import paper as ex
-from jcbf import plot, sweep
+from jcbf import plot
 from jcbf.cli import experiments as excli
 from jcbf.cli.common import cli_main
-from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.config import to_jsonable
 from jcbf.scenarios import get_scenario
+from jcbf.sweep import RANK_CRITERIA
 
 SCENARIO = "generalization"
-DEFAULT_SEARCH_FIRST_SEED = 1000
-LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF", "random": "random CBF"}
+LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF (collision-free rank)",
+          "best_fixed_success": "best fixed CBF (success rank)", "random": "random CBF"}
+# Fig. 5b's metrics
+BAR_METRICS = ("spl", "pct_speed")
 
 
 def build_parser() -> excli.ExperimentParser:
-    c, q = ex.CPU_SCALE, ex.QUICK_SCALE
     parser = excli.ExperimentParser(prog="python experiments/generalization.py",
-                                 description=__doc__.split("\n\n")[0],
-                                 epilog=excli.scale_epilog(grid=True))
-    excli.add_scale_arguments(
-        parser, default_out="results/generalization", grid=True,
-        seeds_help=f"grid-search seeds (default {c.seeds}; --quick {q.seeds})")
-    parser.add_argument("--search-first-seed", type=int, default=DEFAULT_SEARCH_FIRST_SEED,
-                        help="first grid-search seed (default "
-                             f"{DEFAULT_SEARCH_FIRST_SEED})")
-    parser.add_argument("--test-seeds", type=int, default=None,
-                        help=f"test layouts (default {c.seeds}, the paper's 20; --quick "
-                             f"{q.seeds})")
-    parser.add_argument("--test-first-seed", type=int, default=0,
-                        help="first test seed (default 0)")
+                                    description=__doc__.split("\n\n")[0],
+                                    epilog=excli.scale_epilog(grid=True))
+    excli.add_scale_arguments(parser, default_out="results/generalization", grid=True)
     parser.add_argument("--run", metavar="RUN_DIR", default=None,
-                        help="use this trained run folder (jcbf.train) instead of training")
+                        help="use this trained run folder (jcbf.train) as the one training "
+                             "seed instead of training")
     return parser
+
+
+def pooled(evaluations, metric: str) -> dict[str, float]:
+    """Mean and std over every test episode of several evaluations (training seeds)."""
+    values = np.concatenate([np.asarray(ev.metrics[metric], np.float64)
+                             for ev in evaluations])
+    return {"mean": float(values.mean()), "std": float(values.std())}
+
+
+def fig5b_claim(spread: dict[str, dict[str, dict[str, float]]]) -> dict[str, str]:
+    """The paper's Fig. 5b text, checked on means and episode stds: online beats both
+    baselines on SPL and PCTSpeed with higher means and lower stds; random has a higher
+    SPL than the best fixed CBF but a lower PCTSpeed."""
+    fixed, online, random = spread["best_fixed"], spread["online"], spread["random"]
+    verdict = {}
+    for m in BAR_METRICS:
+        higher = all(online[m]["mean"] > spread[b][m]["mean"] for b in ("best_fixed", "random"))
+        lower = all(online[m]["std"] < spread[b][m]["std"] for b in ("best_fixed", "random"))
+        verdict[f"online beats both on {m}"] = (
+            "holds" if higher and lower else "partly" if higher or lower
+            else "does not hold here")
+    rs = random["spl"]["mean"] > fixed["spl"]["mean"]
+    rp = random["pct_speed"]["mean"] < fixed["pct_speed"]["mean"]
+    verdict["random: higher SPL, lower PCTSpeed than fixed"] = (
+        "holds" if rs and rp else "partly" if rs or rp else "does not hold here")
+    return verdict
 
 
 @cli_main(flags=excli.FLAGS)
@@ -74,78 +96,79 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     scale = excli.resolve_scale(args)
     scenario = get_scenario(SCENARIO)
-    search_seeds = excli.seed_range(args.search_first_seed, scale.seeds, "--search-first-seed",
-                                 "--seeds")
-    default_test = (ex.QUICK_SCALE if args.quick else ex.CPU_SCALE).seeds
-    num_test = default_test if args.test_seeds is None else args.test_seeds
-    test_seeds = excli.seed_range(args.test_first_seed, num_test, "--test-first-seed",
-                               "--test-seeds")
-    overlap = set(search_seeds) & set(test_seeds)
-    if overlap:
-        raise InputError(f"the grid-search seeds {search_seeds[0]}..{search_seeds[-1]} "
-                         f"overlap the test seeds {test_seeds[0]}..{test_seeds[-1]} (e.g. "
-                         f"{min(overlap)}); move --search-first-seed or --test-first-seed")
-    num_zeta, num_eta = scale.grid
-    zetas, etas = sweep.grid_axes(num_zeta=num_zeta, num_eta=num_eta)
-    config = ex.train_config(SCENARIO, scale, args.seed)
+    search_seeds, test_seeds = excli.split_seeds(args, scale)
     out = Path(args.out)
     check_writable(out / ex.CONFIG_FILE, "output folder (--out)")
-    policy = ex.load_run(args.run) if args.run else None
+    given = ex.load_run(args.run) if args.run else None
     ex.write_json(out / ex.CONFIG_FILE, {
         "experiment": "generalization (paper Fig. 5)",
         "argv": sys.argv[1:] if argv is None else argv, "scale": to_jsonable(scale),
         "scenario": SCENARIO, "search_seeds": search_seeds, "test_seeds": test_seeds,
         "run": str(args.run) if args.run else str(out / "run"),
-        "train_config": to_jsonable(policy.config if policy else config),
-        "best_criterion": sweep.BEST_CRITERION,
+        "train_config": to_jsonable(given.config if given else
+                                    ex.train_config(SCENARIO, scale, scale.train_seeds[0])),
+        "rankings": {m: RANK_CRITERIA[r] for m, r in ex.FIXED_METHODS.items()},
     }, "config file")
 
-    if policy is None:
-        policy = ex.train_or_load(config, scenario, out / "run", progress=not args.no_progress)
-    grid = sweep.parameter_grid(num_zeta=num_zeta, num_eta=num_eta)
-    search = sweep.run_sweep(scenario, grid, search_seeds, policy.controller, scale.max_steps,
-                             log=ex.log)
-    _, best = sweep.write_sweep(search, out / "search", scenario_name=SCENARIO, zetas=zetas,
-                                etas=etas, solver=policy.controller.solver.name)
-    theta = search.grid[best]
-    ex.log(f"best fixed CBF {ex.format_cbf_params(theta)}; testing on {len(test_seeds)} "
-           "seeds...")
-    online = ex.evaluate_online(policy, scenario, test_seeds, scale.max_steps)
-    fixed = ex.evaluate_fixed(scenario, {"best_fixed": theta}, test_seeds, policy.controller,
-                              scale.max_steps)["best_fixed"]
-    random = ex.evaluate_random(scenario, test_seeds, policy.controller, scale.max_steps)
-    methods = [online, fixed, random]
-    for ev in methods:
+    controller = given.controller if given else ex.train_config(SCENARIO, scale).controller
+    fixed = ex.fixed_baselines(scenario, SCENARIO, scale.grid, search_seeds, test_seeds,
+                               controller, out / "search", scale.max_steps)
+    if given is not None:
+        learned = ex.evaluate_learned([given], scenario, search_seeds, test_seeds,
+                                      scale.max_steps)
+    else:
+        learned = ex.train_learned_row(
+            lambda seed: ex.train_config(SCENARIO, scale, seed), scenario, out / "run",
+            scale.train_seeds, search_seeds, test_seeds, curve_every=scale.curve_every,
+            max_steps=scale.max_steps, progress=not args.no_progress)
+    random = ex.evaluate_random(scenario, test_seeds, controller, scale.max_steps)
+    baselines = [*fixed.tested.values(), random]
+    for ev in [learned.mean[0], *baselines]:
         ex.write_evaluation(ev, out / ev.method, meta={"scenario": SCENARIO,
-                                                       **policy.describe()})
-    plot.plot_rollout(online.record(test_seeds[0]), out / "online.png",
+                                                       **learned.policies[0].describe()})
+    plot.plot_rollout(learned.mean[0].record(test_seeds[0]), out / "online.png",
                       title=f"{SCENARIO}, online CBF, seed {test_seeds[0]}")
+    plot.plot_quality_curves({f"training seed {s}": c for s, c in
+                              zip(learned.train_seeds, learned.curves, strict=True)},
+                             out / "curves.png", threshold=ex.QUALITY,
+                             title=f"{SCENARIO}: online CBF, mean action")
+    # Fig. 5b: mean ± std over the test layouts (the online CBF's pooled over its seeds).
+    spread = {"online": {m: pooled(learned.mean, m) for m in BAR_METRICS}}
+    spread.update({ev.method: {m: ev.summary[m] for m in BAR_METRICS} for ev in baselines})
     plot.plot_metric_bars(
-        {ev.method: ev.summary for ev in methods}, out / "bars.png", ("spl", "pct_speed"),
-        method_labels=LABELS,
+        spread, out / "bars.png", BAR_METRICS, method_labels=LABELS,
         title=f"{SCENARIO}: {len(test_seeds)} shifted layouts (seeds "
-              f"{test_seeds[0]}..{test_seeds[-1]})")
+              f"{test_seeds[0]}..{test_seeds[-1]}; online: {len(learned.train_seeds)} "
+              "training seeds pooled)")
+    claim = fig5b_claim(spread) if "best_fixed" in spread else {}
 
     results = {"experiment": "generalization", "scenario": SCENARIO,
                "search_seeds": search_seeds, "test_seeds": test_seeds,
-               "grid": [num_zeta, num_eta], "best_index": best,
-               "best_search_metrics": {k: {"mean": float(v["mean"][best]),
-                                           "std": float(v["std"][best])}
-                                       for k, v in search.summary.items()},
-               "policy": policy.describe(), "methods": ex.method_results(methods)}
+               "grid": list(scale.grid), "fixed": fixed.results(),
+               "online": learned.results(), "episode_spread": spread, "fig5b_claim": claim,
+               "methods": ex.method_results(baselines)}
     ex.write_json(out / ex.RESULTS_FILE, results, "results file")
     cap = "" if scale.max_steps is None else f", episodes capped at {scale.max_steps} steps"
+    policy = learned.policies[0]
+    spread_rows = [[LABELS[m], *(ex.format_mean_std(v[k]) for k in BAR_METRICS)]
+                   for m, v in spread.items()]
     text = (f"## Generalisation (paper Fig. 5): `{SCENARIO}`\n\n"
-            f"{ex.describe_policy(policy)} Best fixed CBF: grid search over {num_zeta} x "
-            f"{num_eta} (zeta, eta) on seeds {search_seeds[0]}..{search_seeds[-1]}; random "
-            f"CBF: parameters redrawn uniformly every 10 steps. Tested on the shifted "
-            f"layouts of seeds {test_seeds[0]}..{test_seeds[-1]} (disjoint from the search "
-            f"seeds); mean ± std{cap}. Bars: `bars.png`.\n\n"
-            + ex.methods_table(methods, labels=LABELS))
+            f"Online CBF: {len(learned.train_seeds)} training seeds of "
+            f"{policy.config.updates} PPO updates of {policy.config.ppo.num_envs} x "
+            f"{policy.config.ppo.num_steps} steps. Best fixed CBFs: grid search over "
+            f"{scale.grid[0]} x {scale.grid[1]} (zeta, eta) on seeds "
+            f"{search_seeds[0]}..{search_seeds[-1]}; random CBF: parameters redrawn "
+            f"uniformly every 10 steps. Tested on the shifted layouts of seeds "
+            f"{test_seeds[0]}..{test_seeds[-1]} (disjoint from the search seeds){cap}.\n\n"
+            + ex.comparison_table(learned, [(LABELS[ev.method], ev) for ev in baselines],
+                                  [LABELS[m] for m in ex.FIXED_METHODS
+                                   if m not in fixed.tested])
+            + "\nFig. 5b, mean ± std over the test layouts (bars: `bars.png`):\n\n"
+            + ex.markdown_table(["method", "SPL", "PCTSpeed"], spread_rows)
+            + "".join(f"\n- {k}: **{v}**" for k, v in claim.items()) + "\n")
     ex.write_text(out / ex.SUMMARY_FILE, text, "summary")
-    print(json.dumps({"out": str(out), **{
-        f"{ev.method}/{m}": ev.summary[m]["mean"] for ev in methods
-        for m in ("spl", "pct_speed")}}, sort_keys=True))
+    print(json.dumps({"out": str(out), **{f"{m}/{k}": v[k]["mean"] for m, v in spread.items()
+                                          for k in BAR_METRICS}}, sort_keys=True))
     return 0
 
 

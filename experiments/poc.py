@@ -1,24 +1,27 @@
 """Proof of concept (paper Fig. 2): online CBFs on `poc` vs fixed CBFs at the extremes of
 one agent's online parameter trace.
 
-    python experiments/poc.py [--quick] [--run RUN_DIR] [--agent 2] [--seeds 20] \
-        [--updates U] [--num-envs E] [--num-steps T] [--seed S] [--max-steps N] \
+    python experiments/poc.py [--quick] [--run RUN_DIR] [--agent 2] [--train-seeds 0,1,2] \
+        [--updates U] [--curve-every U] [--seeds 20] [--search-first-seed 1000] \
+        [--test-first-seed 0] [--num-envs E] [--num-steps T] [--max-steps N] \
         [--out results/poc]
 
-1. Train the online CBF policy on `poc` into OUT/run (jcbf.train's defaults at the given
-   scale; a complete run of the same config there is reused, an interrupted one
-   finished), or use `--run RUN_DIR` as it is.
-2. Play it on seeds 0..S-1 (Fig. 2a: the seed-0 trajectories; Fig. 2b-c: agent --agent's
-   parameter trace, 0-based: the paper's A3 is agent 2).
+1. Train the online CBF policy on `poc` with every training seed into OUT/run/seed<k>
+   (jcbf.train's defaults at the given scale; complete runs of the same config are
+   reused, interrupted ones finished), or use `--run RUN_DIR` as one seed; learning
+   curves on the search seeds 1000..
+2. Play each on the test seeds 0..S-1, mean and sampled actions (Fig. 2a: the first
+   test seed's trajectories of training seed 0; Fig. 2b-c: agent --agent's parameter
+   trace, 0-based: the paper's A3 is agent 2).
 3. Take the minimum and the maximum over that trace (the steps before the agent reached
    its goal) of each of zeta_a, zeta_o, eta_a, eta_o, and play the fixed CBFs at the
-   minimum values and at the maximum values on the same seeds (Fig. 2d-e).
+   minimum values and at the maximum values on the same test seeds (Fig. 2d-e).
 
-Writes in OUT: config.json (first), results.json (mean/std and per-episode values of every
-metric for online, fixed_min, fixed_max), summary.md, online.png (trajectories + every
-agent's traces, seed 0), trace.png (the chosen agent's trace with its min/max dashed),
-fixed_min.png, fixed_max.png, and an eval folder per method (online/, fixed_min/,
-fixed_max/: eval.json and one rollout file per seed).
+Writes in OUT: config.json (first), results.json (per-episode values of every metric for
+fixed_min and fixed_max; the learned row's curves and per-seed tests), summary.md,
+online.png (trajectories + every agent's traces), trace.png (the chosen agent's trace
+with its min/max dashed), fixed_min.png, fixed_max.png, curves.png, and an eval folder
+per method (online/ of training seed 0, fixed_min/, fixed_max/).
 """
 
 from __future__ import annotations
@@ -63,24 +66,30 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 <= args.agent < scenario.num_agents:
         raise InputError(f"--agent must be an agent index in [0, "
                             f"{scenario.num_agents - 1}], got {args.agent}")
-    seeds = excli.seed_range(0, scale.seeds)
-    config = ex.train_config(SCENARIO, scale, args.seed)
+    search_seeds, seeds = excli.split_seeds(args, scale)
+    config = ex.train_config(SCENARIO, scale, scale.train_seeds[0])
     out = Path(args.out)
     check_writable(out / ex.CONFIG_FILE, "output folder (--out)")
     policy = ex.load_run(args.run) if args.run else None
     ex.write_json(out / ex.CONFIG_FILE, {
         "experiment": "poc (paper Fig. 2)", "argv": sys.argv[1:] if argv is None else argv,
         "scale": {k: v for k, v in to_jsonable(scale).items() if k != "grid"},
-        "scenario": SCENARIO, "seeds": seeds,
+        "scenario": SCENARIO, "seeds": seeds, "search_seeds": search_seeds,
         "agent": args.agent,
         "run": str(args.run) if args.run else str(out / "run"),
         "train_config": to_jsonable(policy.config if policy else config),
     }, "config file")
 
-    if policy is None:
-        policy = ex.train_or_load(config, scenario, out / "run", progress=not args.no_progress)
-    ex.log(f"online CBF on {len(seeds)} seeds...")
-    online = ex.evaluate_online(policy, scenario, seeds, scale.max_steps)
+    if policy is not None:
+        learned = ex.evaluate_learned([policy], scenario, search_seeds, seeds,
+                                      scale.max_steps)
+    else:
+        learned = ex.train_learned_row(
+            lambda seed: ex.train_config(SCENARIO, scale, seed), scenario, out / "run",
+            scale.train_seeds, search_seeds, seeds, curve_every=scale.curve_every,
+            max_steps=scale.max_steps, progress=not args.no_progress)
+        policy = learned.policies[0]
+    online = learned.mean[0]
     record = online.record(seeds[0])
     low, high = ex.trace_extremes(record, args.agent)
     ex.log(f"agent {args.agent}, seed {seeds[0]}: trace min {ex.format_cbf_params(low)}, "
@@ -100,18 +109,25 @@ def main(argv: list[str] | None = None) -> int:
     for ev in methods[1:]:
         plot.plot_rollout(ev.record(seeds[0]), out / f"{ev.method}.png",
                           title=f"poc, {LABELS[ev.method]}, seed {seeds[0]}")
+    plot.plot_quality_curves({f"training seed {s}": c for s, c in
+                              zip(learned.train_seeds, learned.curves, strict=True)},
+                             out / "curves.png", threshold=ex.QUALITY,
+                             title="poc: online CBF, mean action")
 
     results = {"experiment": "poc", "scenario": SCENARIO, "seeds": seeds,
-               "agent": args.agent, "trace_seed": seeds[0], "trace_min": low,
-               "trace_max": high, "policy": policy.describe(),
-               "methods": ex.method_results(methods)}
+               "search_seeds": search_seeds, "agent": args.agent, "trace_seed": seeds[0],
+               "trace_min": low, "trace_max": high, "policy": policy.describe(),
+               "online": learned.results(), "methods": ex.method_results(methods)}
     ex.write_json(out / ex.RESULTS_FILE, results, "results file")
+    cap = '' if scale.max_steps is None else f', episodes capped at {scale.max_steps} steps'
     text = (f"## Proof of concept (paper Fig. 2): `poc`\n\n"
-            f"{ex.describe_policy(policy)} Mean ± std over seeds {seeds[0]}..{seeds[-1]}"
-            f"{'' if scale.max_steps is None else f', episodes capped at {scale.max_steps} steps'}"
-            f". The fixed CBFs take, per parameter, the minimum and the maximum of agent "
-            f"{args.agent}'s online trace in seed {seeds[0]} (Fig. 2b-c; the paper's "
-            f"A{args.agent + 1}).\n\n" + ex.methods_table(methods, labels=LABELS))
+            f"Online CBF: {len(learned.train_seeds)} training seeds of "
+            f"{policy.config.updates} PPO updates of {policy.config.ppo.num_envs} x "
+            f"{policy.config.ppo.num_steps} steps. Tested on seeds {seeds[0]}..{seeds[-1]}"
+            f"{cap}. The fixed CBFs take, per parameter, the minimum and the maximum of agent "
+            f"{args.agent}'s online trace (training seed {learned.train_seeds[0]}, test "
+            f"seed {seeds[0]}; Fig. 2b-c; the paper's A{args.agent + 1}).\n\n"
+            + ex.comparison_table(learned, [(LABELS[ev.method], ev) for ev in methods[1:]]))
     ex.write_text(out / ex.SUMMARY_FILE, text, "summary")
     print(json.dumps({"out": str(out), "trace_min": ex.jsonable(low),
                       "trace_max": ex.jsonable(high),

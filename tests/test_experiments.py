@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -130,10 +129,16 @@ def test_resolve_scale():
                                                 "4", "--max-steps", "7"]))
     assert scale == dataclasses.replace(ex.QUICK_SCALE, seeds=5, grid=(3, 4), max_steps=7)
     assert ex.CPU_SCALE.seeds == 20 and ex.CPU_SCALE.grid == (10, 10)
-    assert ex.CPU_SCALE.max_steps is None
+    assert ex.CPU_SCALE.max_steps is None and len(ex.CPU_SCALE.train_seeds) >= 3
+    scale = excli.resolve_scale(parser.parse_args(["--train-seeds", "4, 2", "--curve-every",
+                                                   "5"]))
+    assert scale.train_seeds == (4, 2) and scale.curve_every == 5
     for argv, flag in ((["--updates", "0"], "--updates"), (["--seeds", "-1"], "--seeds"),
                        (["--grid", "2", "0"], "--grid"), (["--max-steps", "0"], "--max-steps"),
-                       (["--seed", "-1"], "--seed")):
+                       (["--train-seeds", "-1"], "--train-seeds"),
+                       (["--train-seeds", "0,x"], "--train-seeds"),
+                       (["--train-seeds", "1,1"], "--train-seeds: seeds repeat"),
+                       (["--curve-every", "0"], "--curve-every")):
         with pytest.raises(InputError, match=flag):
             excli.resolve_scale(parser.parse_args(argv))
     with pytest.raises(InputError, match="invalid int"):
@@ -153,6 +158,69 @@ def test_seed_range():
         excli.seed_range(-1, 2, "--test-first-seed", "--test-seeds")
     with pytest.raises(InputError, match="2\\*\\*32"):
         excli.seed_range(2**32 - 1, 2)
+
+
+def test_search_and_test_seed_ranges_never_overlap():
+    search, test = ex.split_seeds(20)
+    assert search == list(range(1000, 1020)) and test == list(range(20))
+    assert not set(search) & set(test)
+    with pytest.raises(InputError, match="^test_seeds 990..1009 overlap the search seeds"):
+        ex.split_seeds(20, test_first=990)
+    ex.check_disjoint([5, 6], [7])
+    with pytest.raises(InputError, match=r"\(e\.g\. 6\)"):
+        ex.check_disjoint([5, 6], [6, 7])
+    # Every experiment's defaults are disjoint too, on the flags' default values.
+    parser = excli.ExperimentParser()
+    excli.add_scale_arguments(parser, default_out="out", grid=True)
+    args = parser.parse_args([])
+    search, test = excli.split_seeds(args, excli.resolve_scale(args))
+    assert len(search) == len(test) == 20 and not set(search) & set(test)
+
+
+def test_time_to_quality_on_a_hand_made_curve():
+    curve = [{"update": 10, "env_steps": 100, "minutes": 1.0, "episode_success": 0.5,
+              "deep_collisions": 0.0},
+             # reaches 0.9 but collides: does not count
+             {"update": 20, "env_steps": 200, "minutes": 2.0, "episode_success": 0.95,
+              "deep_collisions": 0.5},
+             {"update": 30, "env_steps": 300, "minutes": 3.5, "episode_success": 0.9,
+              "deep_collisions": 0.05}]
+    hit = ex.learned.time_to_quality(curve)
+    assert hit == {"reached": True, "threshold": 0.9, "update": 30, "env_steps": 300,
+                   "minutes": 3.5}
+    miss = ex.learned.time_to_quality(curve[:2])
+    assert miss["reached"] is False and miss["best_update"] == 20
+    assert miss["best_episode_success"] == 0.95
+    text = ex.format_time_to_quality([hit, miss])
+    assert text == "1/2 seeds: 3.5 min (others' best 0.95)"
+    assert ex.format_time_to_quality([miss]) == "0/1 seeds (best 0.95)"
+
+
+def test_across_seeds_is_the_spread_of_per_seed_means():
+    def fake(values):
+        return ex.Evaluation(method="online", policy="online", seeds=(0, 1),
+                             metrics={"spl": np.asarray(values)}, trajectories=None,
+                             env_params=None)
+    stats = ex.across_seeds([fake([0.2, 0.4]), fake([0.6, 0.6]), fake([1.0, 0.8])])
+    # per-seed means 0.3, 0.6, 0.9: mean 0.6, sample std 0.3
+    assert stats["spl"]["per_seed"] == pytest.approx([0.3, 0.6, 0.9])
+    assert stats["spl"]["mean"] == pytest.approx(0.6)
+    assert stats["spl"]["std"] == pytest.approx(0.3)
+    assert ex.across_seeds([fake([0.2, 0.4])])["spl"]["std"] == 0.0
+
+
+def test_claim_verdict():
+    assert ex.claim_verdict(0.95, 0.0, 0.1) == "holds"
+    assert ex.claim_verdict(0.95, 0.0, None) == "holds"  # no collision-free fixed CBF
+    assert ex.claim_verdict(0.95, 0.5, 0.1) == "does not hold here"  # online collides
+    assert ex.claim_verdict(0.5, 0.0, 0.1) == "partly"
+    assert ex.claim_verdict(0.05, 0.0, 0.1) == "does not hold here"
+    assert ex.claim_verdict(1.0, 0.0, 0.8).startswith("not tested")
+
+
+def test_curve_checkpoints_keep_every_curve_point():
+    config = ex.learned.curve_checkpoints(dataclasses.replace(CONFIG, updates=25), 10)
+    assert (config.checkpoint_every, config.keep_checkpoints) == (10, 3)  # 10, 20, 25
 
 
 def _record(t=6, n=3):
@@ -256,48 +324,72 @@ def test_poc_script(run_dir, tmp_path, capsys):
     for method in ("online", "fixed_min", "fixed_max"):
         _check_eval_folder(out / method, method, [0, 1])
     rows = _table_rows((out / "summary.md").read_text())
-    assert [r[0] for r in rows] == ["online CBF", "fixed CBF at the trace's minimum",
+    assert [r[0] for r in rows] == ["online CBF (mean action)", "online CBF (sampled actions)",
+                                    "fixed CBF at the trace's minimum",
                                     "fixed CBF at the trace's maximum"]
-    assert all(len(r) == 2 + len(ex.TABLE_METRICS) for r in rows)
-    assert all("±" in c for r in rows for c in r[2:])
+    assert all(len(r) == 4 + len(ex.FAIR_METRICS) for r in rows)
+    assert all("±" in c for r in rows for c in r[3:-1])
+    assert config["search_seeds"] == [1000, 1001]
+    learned = results["online"]
+    assert learned["train_seeds"] == [CONFIG.seed]
+    (seed_entry,) = learned["per_seed"]
+    # The curve evaluates every kept checkpoint (updates 2) on the search seeds.
+    assert [p["update"] for p in seed_entry["learning_curve"]] == [2]
+    assert seed_entry["test"]["mean_action"]["seeds"] == [0, 1]
+    # One training seed: the across-seed mean is that seed's test mean, std 0.
+    per_ep = seed_entry["test"]["mean_action"]["per_episode"]["spl"]
+    assert learned["mean_action"]["spl"]["mean"] == pytest.approx(np.mean(per_ep))
+    assert learned["mean_action"]["spl"]["std"] == 0.0
+    _png(out / "curves.png")
 
 
-# Each script compiles its own grid search and evaluations (about half a minute here), so
-# the fast suite runs poc's as the scripts' smoke test; `make test-slow` runs these two.
-@pytest.mark.slow
+def _check_fair_results(results: dict, fixed_methods: set[str]) -> None:
+    """The fair experiments' results.json: both rankings searched on the search seeds,
+    tested on the disjoint test seeds; the learned row per training seed."""
+    assert results["search_seeds"] == [1000, 1001] and results["test_seeds"] == [0, 1]
+    assert set(results["fixed"]["rankings"]) == {"best_fixed", "best_fixed_success"}
+    assert results["fixed"]["search_seeds"] == [1000, 1001]
+    for method in fixed_methods:
+        entry = results["methods"][method]
+        assert entry["seeds"] == [0, 1]
+        assert entry["cbf_params"] == pytest.approx(
+            results["fixed"]["rankings"][method]["cbf_params"])
+    (seed_entry,) = results["online"]["per_seed"]
+    assert seed_entry["test"]["mean_action"]["seeds"] == [0, 1]
+    assert seed_entry["test"]["sampled"]["seeds"] == [0, 1]
+    assert seed_entry["time_to_quality"]["threshold"] == ex.QUALITY
+
+
 def test_feasibility_script(run_dir, tmp_path):
     out = tmp_path / "feasibility"
-    runs = tmp_path / "runs"
-    shutil.copytree(run_dir, runs / "narrow_passage")
-    # One scenario keeps the test fast; the slow test runs all three.
-    assert _script("feasibility").main(["--quick", "--runs-dir", str(runs), "--scenarios",
-                                        "narrow_passage", "--out", str(out)]) == 0
+    # One scenario keeps the test fast; `make experiments` runs them all.
+    assert _script("feasibility").main(["--quick", "--run", str(run_dir), "--scenarios",
+                                        "singularity", "--out", str(out)]) == 0
     config = _json(out / "config.json")
-    assert config["scenarios"] == ["narrow_passage"] and config["seeds"] == [0, 1]
-    assert config["runs"] == {"narrow_passage": str(runs / "narrow_passage")}
-    sdir = out / "narrow_passage"
-    sweep_json = _json(sdir / "sweep.json")
+    assert config["scenarios"] == ["singularity"]
+    assert config["search_seeds"] == [1000, 1001] and config["test_seeds"] == [0, 1]
+    sdir = out / "singularity"
+    sweep_json = _json(sdir / "search" / "sweep.json")
     assert sweep_json["grid"] == [2, 2] and len(sweep_json["results"]) == 4
-    assert sweep_json["seeds"] == [0, 1] and sweep_json["max_steps"] == 20
-    best = _json(sdir / "best.json")
+    assert sweep_json["search_seeds"] == [1000, 1001] and sweep_json["test_seeds"] == [0, 1]
+    assert sweep_json["max_steps"] == 20 and sweep_json["rank"] == "collision-free"
     results = _json(sdir / "results.json")
-    _check_methods(results, {"online", "best_fixed"}, [0, 1])
-    assert results["methods"]["best_fixed"]["cbf_params"] == pytest.approx(best["cbf_params"])
-    assert results["methods"]["best_fixed"]["metrics"]["spl"]["mean"] == \
-        pytest.approx(best["mean"]["spl"])
+    tested = {m for m, r in results["fixed"]["rankings"].items() if r["index"] is not None}
+    _check_fair_results(results, tested)
+    assert sweep_json["best_by_rank"]["success"] == \
+        results["fixed"]["rankings"]["best_fixed_success"]["index"]
+    assert results["verdict"]
     assert _json(sdir / "online" / "eval.json")["policy"] == "online"
-    _check_eval_folder(sdir / "best_fixed", "best_fixed", [0, 1])
-    for name in ("heatmap", "online", "best_fixed"):
+    for method in tested:
+        _check_eval_folder(sdir / method, method, [0, 1])
+    for name in ("search/heatmap", "online", "curves"):
         _png(sdir / f"{name}.png")
-    validate_record(load_rollout(sdir / "best_rollout.npz"))
-    assert set(_json(out / "results.json")["scenarios"]) == {"narrow_passage"}
     rows = _table_rows((out / "summary.md").read_text())
-    assert [(r[0], r[1]) for r in rows] == [("narrow_passage", "online CBF"),
-                                            ("narrow_passage", "best fixed CBF")]
-    assert all(len(r) == 3 + len(ex.TABLE_METRICS) for r in rows)
+    assert [r[0] for r in rows][:2] == ["online CBF (mean action)",
+                                        "online CBF (sampled actions)"]
+    assert len(rows) == 4 and all(len(r) == 4 + len(ex.FAIR_METRICS) for r in rows)
 
 
-@pytest.mark.slow
 def test_generalization_script(run_dir, tmp_path):
     out = tmp_path / "generalization"
     assert _script("generalization").main(["--quick", "--run", str(run_dir),
@@ -305,18 +397,19 @@ def test_generalization_script(run_dir, tmp_path):
     config = _json(out / "config.json")
     assert config["search_seeds"] == [1000, 1001] and config["test_seeds"] == [0, 1]
     results = _json(out / "results.json")
-    _check_methods(results, {"online", "best_fixed", "random"}, [0, 1])
+    tested = {m for m, r in results["fixed"]["rankings"].items() if r["index"] is not None}
+    _check_fair_results(results, tested)
+    assert set(results["methods"]) == tested | {"random"}
     search = _json(out / "search" / "sweep.json")
-    assert search["seeds"] == [1000, 1001]
-    best = _json(out / "search" / "best.json")
-    assert results["methods"]["best_fixed"]["cbf_params"] == pytest.approx(best["cbf_params"])
+    assert search["seeds"] == [1000, 1001] and search["test_seeds"] == [0, 1]
     assert _json(out / "random" / "eval.json")["policy"] == "random"
-    for method in ("online", "best_fixed", "random"):
+    for method in ("online", "random", *tested):
         _check_eval_folder(out / method, method, [0, 1])
-    for name in ("bars", "online", "search/heatmap"):
+    for name in ("bars", "online", "curves", "search/heatmap"):
         _png(out / f"{name}.png")
-    rows = _table_rows((out / "summary.md").read_text())
-    assert [r[0] for r in rows] == ["online CBF", "best fixed CBF", "random CBF"]
+    # The episode spread of the online CBF pools its test episodes.
+    per_ep = results["online"]["per_seed"][0]["test"]["mean_action"]["per_episode"]["spl"]
+    assert results["episode_spread"]["online"]["spl"]["std"] == pytest.approx(np.std(per_ep))
     # The summaries of the three experiments concatenate into one file.
     assert _script("summary").main(["--results", str(tmp_path)]) == 0
     text = (tmp_path / "summary.md").read_text()
@@ -332,8 +425,9 @@ def test_generalization_script(run_dir, tmp_path):
     ("feasibility", ["--grid", "0", "2"], "--grid"),
     ("feasibility", ["--runs-dir", "/nonexistent"], "--runs-dir"),
     ("feasibility", ["--run", "a", "--runs-dir", "b"], "not allowed with"),
-    ("generalization", ["--search-first-seed", "1"], "overlap the test seeds"),
-    ("generalization", ["--test-seeds", "0"], "--test-seeds"),
+    ("generalization", ["--search-first-seed", "1"], "overlap the search seeds"),
+    ("feasibility", ["--test-first-seed", "999"], "overlap the search seeds"),
+    ("poc", ["--train-seeds", "0,0"], "--train-seeds: seeds repeat"),
     ("generalization", ["--num-envs", "0"], "--num-envs"),
 ])
 def test_scripts_refuse_bad_input(script, argv, message, tmp_path, capsys):
@@ -352,10 +446,9 @@ def test_every_script_trains_at_quick_scale(tmp_path):
                                    "--out", str(tmp_path / name)]) == 0
     assert _script("summary").main(["--results", str(tmp_path)]) == 0
     text = (tmp_path / "summary.md").read_text()
-    rows = _table_rows(text)
-    assert len(rows) == 3 + 2 * 3 + 3 and "Not run" not in text
-    assert _json(tmp_path / "feasibility" / "cross" / "run" / "config.json")["scenario"] == \
-        "cross"
+    assert "Not run" not in text
+    config = _json(tmp_path / "feasibility" / "cross" / "run" / "seed0" / "config.json")
+    assert config["scenario"] == "cross"
 
 
 def test_ablation_rows_change_one_field_each():

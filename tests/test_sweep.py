@@ -259,6 +259,18 @@ def test_best_index_of_the_sweep(result):
     assert spl[best] == spl[success == success.max()].max()
 
 
+def test_write_sweep_records_test_seeds_and_refuses_overlap(result, tmp_path):
+    zetas, etas = sweep.grid_axes((0.1, 10.0), (1.0, 2.0), 2, 2)
+    with pytest.raises(InputError, match=r"^test_seeds overlap the search seeds 3..4"):
+        sweep.write_sweep(result, tmp_path / "bad", scenario_name="tiny3", zetas=zetas,
+                          etas=etas, test_seeds=[0, 4])
+    assert not (tmp_path / "bad" / "sweep.json").exists()
+    sweep.write_sweep(result, tmp_path, scenario_name="tiny3", zetas=zetas, etas=etas,
+                      test_seeds=[0, 1])
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    assert data["search_seeds"] == [3, 4] and data["test_seeds"] == [0, 1]
+
+
 # ---------------------------------------------------------------------------------------
 # Figure
 # ---------------------------------------------------------------------------------------
