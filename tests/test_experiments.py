@@ -485,3 +485,20 @@ def test_ablation_refuses_bad_input(argv, message, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err and len(err.splitlines()) == 1
     assert not (out / "results.json").exists()
+
+
+def test_box_singularity_script(tmp_path, capsys):
+    """Exactly on an axis the lone agent's QP is mirror-symmetric, so it stalls for every
+    fixed CBF; off the axes the symmetry is broken and it gets round (with or without
+    the box bound)."""
+    out = tmp_path / "box"
+    assert _script("box_singularity").main(["--angles", "0,22.5", "--grid", "2", "2",
+                                            "--out", str(out)]) == 0
+    rows = {r["angle_deg"]: r for r in _json(out / "results.json")["rows"]}
+    assert rows[0.0]["success_share"] == 0.0 and rows[0.0]["no_box_success_share"] == 0.0
+    assert rows[0.0]["middle_max_line_distance_m"] < 1e-6
+    assert rows[22.5]["success_share"] > 0.0 and rows[22.5]["middle_success"]
+    assert rows[22.5]["middle_max_line_distance_m"] > 0.3  # it went round the 0.5 m disk
+    assert "| 22.5 |" in (out / "table.md").read_text()
+    assert _script("box_singularity").main(["--angles", "x", "--out", str(out)]) == 2
+    assert "--angles" in capsys.readouterr().err
