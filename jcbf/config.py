@@ -102,6 +102,56 @@ class ControllerConfig:
                              f"got {self.collision_penalty}")
 
 
+DROP_FALLBACKS = ("zero_velocity", "reciprocal")
+
+
+@dataclasses.dataclass(frozen=True)
+class PerceptionConfig:
+    """What each robot *senses* of its neighbours and obstacles (never the true state):
+    the perception models of the robustness evaluation (README, Robustness). The
+    defaults are perfect, instant sensing, which changes nothing, bit for bit.
+
+    position_noise, velocity_noise: std of independent Gaussian noise (m, m/s) on every
+    sensed neighbour position and velocity and obstacle centre, per observer and step;
+    delay: neighbours' positions and velocities are `delay` steps old (the robot's own
+    state is current); drop: probability that a neighbour's message is lost in a step,
+    per observer and neighbour: its position is still sensed, its velocity is not, and
+    `drop_fallback` decides that row: "zero_velocity" (predict v_j = 0) or "reciprocal"
+    (no prediction, half the barrier decrease); margin: m added to the robot's own radius
+    in its CBF rows (the usual remedy; collisions are still judged on the true radii).
+    """
+
+    position_noise: float = 0.0
+    velocity_noise: float = 0.0
+    delay: int = 0
+    drop: float = 0.0
+    drop_fallback: str = "zero_velocity"
+    margin: float = 0.0
+
+    def __post_init__(self):
+        for name in ("position_noise", "velocity_noise", "margin"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, int | float)
+                                               and math.isfinite(value) and value >= 0):
+                raise InputError.for_field(
+                    name, f"must be a non-negative finite number, got {value!r}")
+        if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
+            raise InputError.for_field("delay", f"must be an int >= 0 (steps), got "
+                                       f"{self.delay!r}")
+        if isinstance(self.drop, bool) or not (isinstance(self.drop, int | float)
+                                               and 0.0 <= self.drop <= 1.0):
+            raise InputError.for_field("drop", f"must be a probability in [0, 1], got "
+                                       f"{self.drop!r}")
+        if self.drop_fallback not in DROP_FALLBACKS:
+            raise InputError.for_field("drop_fallback", f"must be one of {DROP_FALLBACKS}, "
+                                       f"got {self.drop_fallback!r}")
+
+    @property
+    def perfect(self) -> bool:
+        """True for perfect, instant sensing (every level 0)."""
+        return self == PerceptionConfig(drop_fallback=self.drop_fallback)
+
+
 # Feature sizes: (rich, paper-exact).
 AGENT_EDGE_FEATURES = (6, 4)
 OBSTACLE_EDGE_FEATURES = (4, 2)

@@ -11,7 +11,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jcbf.model import graph, qp
+from jcbf.common.arrays import safe_norm
+from jcbf.model import graph, perception, qp
 from jcbf.model.cbf import agent_qp
 
 
@@ -29,11 +30,15 @@ class Controls:
         return self.status == qp.SOLVED
 
 
-def agent_problems(state, cbf_params: jax.Array, params) -> qp.CLFCBFQP:
+def agent_problems(state, cbf_params: jax.Array, params,
+                   sensed: perception.Sensed | None = None) -> qp.CLFCBFQP:
     """The N agents' QPs (a batched CLFCBFQP with leading axis N) at `state`.
 
-    cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent.
+    cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent. sensed: what each agent
+    senses (:mod:`jcbf.model.perception`); None reads the true state.
     """
+    if sensed is not None:
+        return _sensed_problems(state, cbf_params, params, sensed)
     p = state.positions
     agent_nbr = graph.agent_neighbours(p, params.agent_mask, params.sigma)
     obstacle_nbr = graph.obstacle_neighbours(
@@ -50,12 +55,42 @@ def agent_problems(state, cbf_params: jax.Array, params) -> qp.CLFCBFQP:
                            cbf_params)
 
 
-def clf_cbf_controls(state, cbf_params: jax.Array, params) -> Controls:
+def _sensed_problems(state, cbf_params, params, sensed: perception.Sensed) -> qp.CLFCBFQP:
+    """agent_problems from each agent's own view: its neighbourhoods, rows and neighbour
+    model from ``sensed.*[i]``, its own radius inflated by ``sensed.margin``."""
+    n = state.positions.shape[0]
+    own = jnp.arange(n)
+    # A dropped row: v_j = 0 (its velocity is zeroed in the view), or the reciprocal model.
+    fallback_w = jnp.where(sensed.reciprocal_fallback, 0.0, params.neighbour_velocity_weight)
+    fallback_s = jnp.where(sensed.reciprocal_fallback, 0.5, params.agent_barrier_share)
+
+    def build(i, p_i, d_i, r_i, seen_p, seen_v, seen_o, known, theta):
+        dist = safe_norm(p_i[None] - seen_p)
+        nbr_a = ((dist <= params.sigma) & params.agent_mask & params.agent_mask[i]
+                 & (own != i))
+        surface = safe_norm(p_i[None] - seen_o) - params.obstacle_radii
+        nbr_o = (surface <= params.sigma) & params.agent_mask[i] & params.obstacle_mask
+        weight = jnp.where(known, params.neighbour_velocity_weight, fallback_w)
+        share = jnp.where(known, params.agent_barrier_share, fallback_s)
+        return agent_qp(
+            p_i, d_i, r_i + sensed.margin, seen_p, seen_v, params.agent_radii, nbr_a, seen_o,
+            params.obstacle_radii, nbr_o, theta, eps=params.eps, u_max=params.u_max,
+            xi=params.xi, velocity_weight=weight, barrier_share=share,
+        )
+
+    return jax.vmap(build)(own, state.positions, state.goals, params.agent_radii,
+                           sensed.positions, sensed.velocities, sensed.obstacles,
+                           sensed.velocity_known, cbf_params)
+
+
+def clf_cbf_controls(state, cbf_params: jax.Array, params,
+                     sensed: perception.Sensed | None = None) -> Controls:
     """Solve every agent's CLF-CBF QP and return the controls to apply.
 
-    state: jcbf.model.env.EnvState; cbf_params: [N, 4]; params: jcbf.model.env.EnvParams.
+    state: jcbf.model.env.EnvState; cbf_params: [N, 4]; params: jcbf.model.env.EnvParams;
+    sensed: each agent's view (None: the true state).
     """
-    problems = agent_problems(state, cbf_params, params)
+    problems = agent_problems(state, cbf_params, params, sensed)
     sol = jax.vmap(lambda prob: qp.solve(prob, params.solver))(problems)
     idle = state.reached | ~params.agent_mask
     status = jnp.where(idle, qp.SOLVED, sol.status).astype(jnp.int32)

@@ -202,15 +202,17 @@ def agent_reward(state: EnvState, u: jax.Array, feasible: jax.Array, collided: j
                      - params.collision_penalty * collided, 0.0)
 
 
-def step(state: EnvState, cbf_params: jax.Array, params: EnvParams):
+def step(state: EnvState, cbf_params: jax.Array, params: EnvParams, sensed=None):
     """One control step for all agents.
 
-    cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent.
+    cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent. sensed: what each agent
+    senses (:class:`jcbf.model.perception.Sensed`), which its QP uses; None, the true
+    state. Dynamics, collisions and rewards always use the true state.
     Returns (state, reward [N], done [], info) with info = {"controls" [N, 2],
     "status" [N] int32, "feasible" [N] bool, "delta" [N], "collided" [N] bool (after
     the step)}. Team reward is reward.sum().
     """
-    controls = clf_cbf_controls(state, cbf_params, params)
+    controls = clf_cbf_controls(state, cbf_params, params, sensed)
     u = controls.u
     positions = state.positions + params.dt * u  # paper eq. (linearsystemdynamics)
     collided = in_collision(positions, state.obstacles, params)

@@ -112,3 +112,27 @@ def obstacle_edges(positions, agent_mask, obstacles, obstacle_radii, obstacle_ma
         return _all_pairs(neighbours)
     surface = safe_norm(pairwise_offsets(positions, obstacles)) - obstacle_radii[None, :]
     return _nearest(neighbours, surface, max_neighbours)
+
+
+def sensed_agent_edges(positions, seen_positions, agent_mask, sigma,
+                       max_neighbours: int | None = None) -> Edges:
+    """:func:`agent_edges` from each receiver's own view: j is a neighbour of i when
+    ``||seen_positions[i, j] - p_i|| <= sigma``. positions [N, 2] (own, exact),
+    seen_positions [N, N, 2] (receiver, agent)."""
+    n = positions.shape[0]
+    distance = safe_norm(seen_positions - positions[:, None, :])
+    real_pair = agent_mask[:, None] & agent_mask[None, :]
+    neighbours = (distance <= sigma) & real_pair & ~jnp.eye(n, dtype=bool)
+    if max_neighbours is None:
+        return _all_pairs(neighbours)
+    return _nearest(neighbours, distance, max_neighbours)
+
+
+def sensed_obstacle_edges(positions, agent_mask, seen_obstacles, obstacle_radii,
+                          obstacle_mask, sigma, max_neighbours: int | None = None) -> Edges:
+    """:func:`obstacle_edges` from each receiver's own view, seen_obstacles [N, M, 2]."""
+    surface = safe_norm(seen_obstacles - positions[:, None, :]) - obstacle_radii[None, :]
+    neighbours = (surface <= sigma) & agent_mask[:, None] & obstacle_mask[None, :]
+    if max_neighbours is None:
+        return _all_pairs(neighbours)
+    return _nearest(neighbours, surface, max_neighbours)

@@ -30,6 +30,7 @@ from jcbf.common.arrays import safe_norm
 from jcbf.config import PolicyConfig
 from jcbf.model import graph
 from jcbf.model.env import EnvParams, EnvState
+from jcbf.model.perception import Sensed
 
 
 @struct.dataclass
@@ -50,28 +51,46 @@ class LocalGraph:
     node_mask: jax.Array
 
 
-def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig) -> LocalGraph:
-    """The local graph of every agent: relative features on edges within sigma."""
+def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig,
+                sensed: Sensed | None = None) -> LocalGraph:
+    """The local graph of every agent: relative features on edges within sigma.
+
+    sensed: what each agent senses (:mod:`jcbf.model.perception`): its edges and
+    features come from its own view; None reads the true state. Ego features are the
+    agent's own state, always exact.
+    """
     p, v = state.positions, state.velocities
     r, ro = params.agent_radii, params.obstacle_radii
     mask = params.agent_mask
     length = 1.0 / params.sigma
     speed = 1.0 / params.u_max
 
-    ea = graph.agent_edges(p, mask, params.sigma, config.max_agent_neighbours)
-    eo = graph.obstacle_edges(p, mask, state.obstacles, ro, params.obstacle_mask,
-                              params.sigma, config.max_obstacle_neighbours)
+    if sensed is None:
+        ea = graph.agent_edges(p, mask, params.sigma, config.max_agent_neighbours)
+        eo = graph.obstacle_edges(p, mask, state.obstacles, ro, params.obstacle_mask,
+                                  params.sigma, config.max_obstacle_neighbours)
+        seen_p = lambda i, j: p[j]
+        seen_v = lambda i, j: v[j]
+        seen_o = lambda i, m: state.obstacles[m]
+    else:
+        ea = graph.sensed_agent_edges(p, sensed.positions, mask, params.sigma,
+                                      config.max_agent_neighbours)
+        eo = graph.sensed_obstacle_edges(p, mask, sensed.obstacles, ro, params.obstacle_mask,
+                                         params.sigma, config.max_obstacle_neighbours)
+        seen_p = lambda i, j: sensed.positions[i, j]
+        seen_v = lambda i, j: sensed.velocities[i, j]
+        seen_o = lambda i, m: sensed.obstacles[i, m]
 
     i, j = ea.receivers, ea.senders
-    rel_p = p[j] - p[i]
-    parts = [rel_p * length, (v[j] - v[i]) * speed]
+    rel_p = seen_p(i, j) - p[i]
+    parts = [rel_p * length, (seen_v(i, j) - v[i]) * speed]
     if config.ego_features:
         dist = safe_norm(rel_p)
         parts += [dist[:, None] * length, (dist - r[i] - r[j])[:, None] * length]
     agent_features = jnp.where(ea.mask[:, None], jnp.concatenate(parts, axis=-1), 0.0)
 
     i, m = eo.receivers, eo.senders
-    rel_o = state.obstacles[m] - p[i]
+    rel_o = seen_o(i, m) - p[i]
     parts = [rel_o * length]
     if config.ego_features:
         dist = safe_norm(rel_o)

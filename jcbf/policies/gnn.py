@@ -145,6 +145,8 @@ def apply_graph(net_params, graph: LocalGraph,
 
 
 def apply(net_params, state: EnvState, env_params: EnvParams,
-          config: PolicyConfig = PolicyConfig()) -> PolicyOutput:
-    """Policy and values for every agent of ONE environment (pure; vmap for batches)."""
-    return apply_graph(net_params, local_graph(state, env_params, config), config)
+          config: PolicyConfig = PolicyConfig(), sensed=None) -> PolicyOutput:
+    """Policy and values for every agent of ONE environment (pure; vmap for batches).
+    sensed: each agent's view (:class:`jcbf.model.perception.Sensed`; None: the true
+    state)."""
+    return apply_graph(net_params, local_graph(state, env_params, config, sensed), config)

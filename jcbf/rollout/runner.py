@@ -24,7 +24,7 @@ from collections.abc import Sequence
 
 import jax
 
-from jcbf.config import PolicyConfig
+from jcbf.config import PerceptionConfig, PolicyConfig
 from jcbf.model import env
 from jcbf.policies import RANDOM_CBF_PERIOD, FixedCBF, OnlineCBF, RandomCBF, check_period
 from jcbf.rollout.scan import (
@@ -39,15 +39,16 @@ POLICY_AXES = (None, "seed", "grid")
 
 
 def episodes(keys: jax.Array, params: env.EnvParams, policy: Policy, num_steps: int,
-             policy_axis: str | None = None):
-    """Episodes ``rollout(keys[s], params, policy, num_steps)`` for every key [S, 2] (and
-    every policy of a grid), batched by ``policy_axis`` (module docstring). Pure: jit it
-    with num_steps and policy_axis static (:data:`compiled_episodes`)."""
+             policy_axis: str | None = None, perception: PerceptionConfig | None = None):
+    """Episodes ``rollout(keys[s], params, policy, num_steps, perception)`` for every key
+    [S, 2] (and every policy of a grid), batched by ``policy_axis`` (module docstring).
+    Pure: jit it with num_steps, policy_axis and perception static
+    (:data:`compiled_episodes`)."""
     if policy_axis not in POLICY_AXES:
         raise ValueError(f"policy_axis must be one of {POLICY_AXES}, got {policy_axis!r}")
 
     def one(key, pol):
-        traj = rollout(key, params, pol, num_steps)
+        traj = rollout(key, params, pol, num_steps, perception)
         return traj, trajectory_metrics(traj, params)
 
     if policy_axis is None:
@@ -58,7 +59,8 @@ def episodes(keys: jax.Array, params: env.EnvParams, policy: Policy, num_steps: 
     return jax.vmap(over_seeds, in_axes=(None, 0))(keys, policy)
 
 
-compiled_episodes = jax.jit(episodes, static_argnames=("num_steps", "policy_axis"))
+compiled_episodes = jax.jit(episodes,
+                            static_argnames=("num_steps", "policy_axis", "perception"))
 
 
 def fixed_cbf_rollouts(keys: jax.Array, params: env.EnvParams, cbf_params: jax.Array,

@@ -16,11 +16,16 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jcbf.config import PerceptionConfig
 from jcbf.model import env, qp
+from jcbf.model import perception as perception_model
 from jcbf.rollout import metrics
 
-# A policy is a pytree callable (key, state) -> cbf_params [N, 4].
+# A policy is a pytree callable (key, state[, sensed]) -> cbf_params [N, 4].
 Policy = Callable[[jax.Array, env.EnvState], jax.Array]
+# fold_in(episode key, SENSING_STREAM): the perception model's noise and drops (1 is the
+# random CBF's, random_policy_keys).
+SENSING_STREAM = 2
 
 
 
@@ -49,29 +54,53 @@ class Trajectory:
         return self.status == qp.SOLVED
 
 
-def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: int
-            ) -> Trajectory:
-    """Reset with `key`, then run `policy` for at most `num_steps` steps (static int)."""
+def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: int,
+            perception: PerceptionConfig | None = None) -> Trajectory:
+    """Reset with `key`, then run `policy` for at most `num_steps` steps (static int).
+
+    perception (static): what the agents sense (:mod:`jcbf.model.perception`); the
+    policy and every QP read that view, the dynamics the true state. Its noise and drops
+    draw from ``fold_in(key, SENSING_STREAM)``, a stream of their own, so the layout and
+    the policy's samples are those of the same seed without perception. None: perfect
+    sensing on the true state (no view is built).
+    """
+    sense_stream = None if perception is None else jax.random.fold_in(key, SENSING_STREAM)
     key_reset, key_policy = jax.random.split(key)
     del key
     state0 = env.reset(key_reset, params)
+    history0 = (None if perception is None else
+                perception_model.init_history(state0.positions, state0.velocities,
+                                              perception.delay))
 
-    def body(state, step_key):
-        theta = policy(step_key, state)
-        next_state, reward, _, info = env.step(state, theta, params)
+    def body(carry, keys):
+        state, history = carry
+        step_key, sense_key = keys
+        if perception is None:
+            sensed = None
+            theta = policy(step_key, state)
+        else:
+            sensed = perception_model.perceive(sense_key, history, state.obstacles,
+                                               perception)
+            theta = policy(step_key, state, sensed)
+        next_state, reward, _, info = env.step(state, theta, params, sensed)
         # Finished episodes stand still: the scan has a static length.
         frozen = state.done
         next_state = jax.tree.map(lambda old, new: jnp.where(frozen, old, new), state,
                                   next_state)
+        if history is not None:
+            history = perception_model.push_history(history, next_state.positions,
+                                                    next_state.velocities)
         status = jnp.where(frozen, qp.SOLVED, info["status"])
         controls = jnp.where(frozen, 0.0, info["controls"])
         reward = jnp.where(frozen, 0.0, reward)
         out = (next_state.positions, next_state.reached, controls, theta, status, reward,
                ~frozen)
-        return next_state, out
+        return (next_state, history), out
 
-    keys = jax.random.split(key_policy, num_steps)
-    _, (pos, reached, controls, theta, status, rewards, took) = jax.lax.scan(body, state0, keys)
+    keys = (jax.random.split(key_policy, num_steps),
+            None if sense_stream is None else jax.random.split(sense_stream, num_steps))
+    _, (pos, reached, controls, theta, status, rewards, took) = jax.lax.scan(
+        body, (state0, history0), keys)
     return Trajectory(
         positions=jnp.concatenate([state0.positions[None], pos]),
         controls=controls,
