@@ -19,7 +19,7 @@ from jcbf.common.errors import InputError
 from jcbf.config import ControllerConfig, PerceptionConfig, PolicyConfig
 from jcbf.model import env, perception
 from jcbf.policies import FixedCBF, OnlineCBF, gnn
-from jcbf.rollout.runner import compiled_episodes
+from jcbf.rollout.runner import compiled_episodes, compiled_perception_episodes
 from jcbf.rollout.scan import episode_keys
 
 # Four agents that meet in the middle, with one obstacle: agent rows and obstacle rows.
@@ -32,8 +32,15 @@ THETA = jnp.asarray([[1.0, 1.0, 1.5, 1.5]], jnp.float32)
 
 
 def run(policy, perception_config=None, params=PARAMS, seeds=SEEDS):
+    level = (None if perception_config is None
+             else perception.perception_params(perception_config))
     return jax.device_get(compiled_episodes(episode_keys(seeds), params, policy, 60,
-                                            perception=perception_config))
+                                            perception=level))
+
+
+def view(key, history, obstacles, config):
+    return perception.perceive(key, history, obstacles, perception.perception_params(
+        config, history.positions.shape[0]))
 
 
 def online_policy():
@@ -88,23 +95,24 @@ def _history(num_agents=3, delay=2):
 
 def test_delay_shows_neighbours_as_they_were_k_steps_ago():
     hist = _history(delay=2)
-    view = perception.perceive(jax.random.PRNGKey(0), hist, jnp.zeros((1, 2)),
-                               PerceptionConfig(delay=2))
-    p = np.asarray(view.positions)
+    seen = view(jax.random.PRNGKey(0), hist, jnp.zeros((1, 2)), PerceptionConfig(delay=2))
+    p = np.asarray(seen.positions)
     for i in range(3):
         for j in range(3):
             expected = (0.0 if i == j else 2.0) + j / 10  # own now, others 2 steps old
             np.testing.assert_allclose(p[i, j], [expected, expected], atol=1e-7)
-    v = np.asarray(view.velocities)
+    v = np.asarray(seen.velocities)
     assert v[0, 0, 0] == 0.0 and v[0, 1, 0] == -2.0
+    # A shorter delay reads the same (longer) history nearer the front.
+    seen = view(jax.random.PRNGKey(0), hist, jnp.zeros((1, 2)), PerceptionConfig(delay=1))
+    np.testing.assert_allclose(np.asarray(seen.positions)[0, 1], [1.1, 1.1], atol=1e-7)
 
 
 def test_init_history_fills_the_delay_with_the_start():
     p0 = jnp.arange(6.0).reshape(3, 2)
     hist = perception.init_history(p0, jnp.zeros((3, 2)), 4)
-    view = perception.perceive(jax.random.PRNGKey(0), hist, jnp.zeros((0, 2)),
-                               PerceptionConfig(delay=4))
-    np.testing.assert_array_equal(np.asarray(view.positions),
+    seen = view(jax.random.PRNGKey(0), hist, jnp.zeros((0, 2)), PerceptionConfig(delay=4))
+    np.testing.assert_array_equal(np.asarray(seen.positions),
                                   np.broadcast_to(np.asarray(p0), (3, 3, 2)))
 
 
@@ -112,9 +120,9 @@ def test_noise_statistics_and_exact_own_state():
     n, m = 40, 30
     hist = perception.init_history(jnp.zeros((n, 2)), jnp.zeros((n, 2)), 0)
     config = PerceptionConfig(position_noise=0.05, velocity_noise=0.2)
-    view = perception.perceive(jax.random.PRNGKey(1), hist, jnp.zeros((m, 2)), config)
+    seen = view(jax.random.PRNGKey(1), hist, jnp.zeros((m, 2)), config)
     off = ~np.eye(n, dtype=bool)
-    p, v, o = (np.asarray(x) for x in (view.positions, view.velocities, view.obstacles))
+    p, v, o = (np.asarray(x) for x in (seen.positions, seen.velocities, seen.obstacles))
     # 1,560 x 2 draws: the sample std is within 5 % of the asked one (about 4 sigmas).
     assert abs(p[off].std() / 0.05 - 1) < 0.05 and abs(p[off].mean()) < 0.005
     assert abs(v[off].std() / 0.2 - 1) < 0.05
@@ -127,14 +135,26 @@ def test_noise_statistics_and_exact_own_state():
 def test_drops_lose_velocities_never_positions_nor_own():
     n = 50
     hist = perception.init_history(jnp.ones((n, 2)), jnp.ones((n, 2)), 0)
-    view = perception.perceive(jax.random.PRNGKey(2), hist, jnp.zeros((0, 2)),
-                               PerceptionConfig(drop=0.3))
-    known = np.asarray(view.velocity_known)
+    seen = view(jax.random.PRNGKey(2), hist, jnp.zeros((0, 2)), PerceptionConfig(drop=0.3))
+    known = np.asarray(seen.velocity_known)
     off = ~np.eye(n, dtype=bool)
     assert np.all(known[~off]) and abs((~known[off]).mean() - 0.3) < 0.03
-    v = np.asarray(view.velocities)
+    v = np.asarray(seen.velocities)
     assert np.all(v[~known] == 0.0) and np.all(v[known] == 1.0)
-    assert np.all(np.asarray(view.positions) == 1.0)
+    assert np.all(np.asarray(seen.positions) == 1.0)
+
+
+def test_stacked_levels_play_in_one_program_as_they_do_alone():
+    configs = [PerceptionConfig(), PerceptionConfig(position_noise=0.05, delay=2),
+               PerceptionConfig(drop=0.5, margin=0.05)]
+    policy = online_policy()
+    together = jax.device_get(compiled_perception_episodes(
+        episode_keys(SEEDS), PARAMS, policy, 60, perception.stack_levels(configs)))
+    for k, config in enumerate(configs):
+        alone = run(policy, config)
+        # A longer history (delay capacity 2) must not change a level's episodes.
+        # (vmapped over levels XLA may reassociate a sum: equal to float32 rounding.)
+        np.testing.assert_allclose(together[0].positions[k], alone[0].positions, atol=1e-5)
 
 
 def test_every_message_dropped_with_reciprocal_fallback_is_the_reciprocal_model():

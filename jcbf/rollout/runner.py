@@ -24,8 +24,9 @@ from collections.abc import Sequence
 
 import jax
 
-from jcbf.config import PerceptionConfig, PolicyConfig
+from jcbf.config import PolicyConfig
 from jcbf.model import env
+from jcbf.model import perception as perception_model
 from jcbf.policies import RANDOM_CBF_PERIOD, FixedCBF, OnlineCBF, RandomCBF, check_period
 from jcbf.rollout.scan import (
     Policy,
@@ -39,11 +40,11 @@ POLICY_AXES = (None, "seed", "grid")
 
 
 def episodes(keys: jax.Array, params: env.EnvParams, policy: Policy, num_steps: int,
-             policy_axis: str | None = None, perception: PerceptionConfig | None = None):
+             policy_axis: str | None = None,
+             perception: perception_model.PerceptionParams | None = None):
     """Episodes ``rollout(keys[s], params, policy, num_steps, perception)`` for every key
     [S, 2] (and every policy of a grid), batched by ``policy_axis`` (module docstring).
-    Pure: jit it with num_steps, policy_axis and perception static
-    (:data:`compiled_episodes`)."""
+    Pure: jit it with num_steps and policy_axis static (:data:`compiled_episodes`)."""
     if policy_axis not in POLICY_AXES:
         raise ValueError(f"policy_axis must be one of {POLICY_AXES}, got {policy_axis!r}")
 
@@ -59,8 +60,18 @@ def episodes(keys: jax.Array, params: env.EnvParams, policy: Policy, num_steps: 
     return jax.vmap(over_seeds, in_axes=(None, 0))(keys, policy)
 
 
-compiled_episodes = jax.jit(episodes,
-                            static_argnames=("num_steps", "policy_axis", "perception"))
+compiled_episodes = jax.jit(episodes, static_argnames=("num_steps", "policy_axis"))
+
+
+def perception_episodes(keys: jax.Array, params: env.EnvParams, policy: Policy,
+                        num_steps: int, levels: perception_model.PerceptionParams):
+    """One policy on every key at every perception level, levels with a leading [L] axis
+    (:func:`jcbf.model.perception.stack_levels`) -> (Trajectory, metrics) [L, S]."""
+    return jax.vmap(lambda level: episodes(keys, params, policy, num_steps,
+                                           perception=level))(levels)
+
+
+compiled_perception_episodes = jax.jit(perception_episodes, static_argnames="num_steps")
 
 
 def fixed_cbf_rollouts(keys: jax.Array, params: env.EnvParams, cbf_params: jax.Array,

@@ -16,7 +16,6 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jcbf.config import PerceptionConfig
 from jcbf.model import env, qp
 from jcbf.model import perception as perception_model
 from jcbf.rollout import metrics
@@ -55,11 +54,11 @@ class Trajectory:
 
 
 def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: int,
-            perception: PerceptionConfig | None = None) -> Trajectory:
+            perception: perception_model.PerceptionParams | None = None) -> Trajectory:
     """Reset with `key`, then run `policy` for at most `num_steps` steps (static int).
 
-    perception (static): what the agents sense (:mod:`jcbf.model.perception`); the
-    policy and every QP read that view, the dynamics the true state. Its noise and drops
+    perception: what the agents sense (a :class:`jcbf.model.perception.PerceptionParams`
+    level); the policy and every QP read that view, the dynamics the true state. Its noise and drops
     draw from ``fold_in(key, SENSING_STREAM)``, a stream of their own, so the layout and
     the policy's samples are those of the same seed without perception. None: perfect
     sensing on the true state (no view is built).
@@ -70,7 +69,7 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
     state0 = env.reset(key_reset, params)
     history0 = (None if perception is None else
                 perception_model.init_history(state0.positions, state0.velocities,
-                                              perception.delay))
+                                              perception.history - 1))
 
     def body(carry, keys):
         state, history = carry
