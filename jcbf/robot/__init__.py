@@ -10,10 +10,13 @@ controller).
 * :mod:`~jcbf.robot.controller`: :class:`RobotController` (``from_run``, ``fixed``,
   ``act``) and :class:`Command`.
 
-Layering: jcbf.robot sits above jcbf.train (and below jcbf.bench, jcbf.paper and
-jcbf.cli) only so that :meth:`RobotController.from_run` can read a run folder's
-checkpoint with :func:`jcbf.train.run_folder.load_policy`, the one reader of that
-format; it imports it lazily, and everything else here uses jcbf.policies and
+``python -m jcbf.robot serve`` (:mod:`jcbf.cli.robot`) runs a controller behind a pipe,
+JSON lines in and out; :mod:`jcbf.export` writes it as a ``jax.export`` artifact.
+
+Layering: jcbf.robot sits above jcbf.train (and below jcbf.bench, jcbf.export,
+jcbf.paper and jcbf.cli) only so that :meth:`RobotController.from_run` can read a run
+folder's checkpoint with :func:`jcbf.train.run_folder.load_policy`, the one reader of
+that format; it imports it lazily, and everything else here uses jcbf.policies and
 jcbf.model only.
 """
 

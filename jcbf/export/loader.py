@@ -1,0 +1,333 @@
+"""Run an exported jcbf controller with jax, numpy and the standard library alone.
+
+An artifact folder (written by ``python -m jcbf.export``) holds ``controller.jax`` (a
+``jax.export`` serialisation of one robot's command: GNN policy or fixed CBF, then the
+CLF-CBF QP, weights baked in), ``schema.json`` (what it takes and returns) and a copy of
+this file. Nothing here imports jcbf, flax, optax or orbax, so the folder runs on a robot
+that has only ``jax`` (and the ``flatbuffers`` package ``jax.export`` reads with)::
+
+    import sys; sys.path.insert(0, "controller")
+    import loader
+    ctrl = loader.load("controller")
+    cmd = ctrl.act({"position": [0, 2.5], "velocity": [0, 0], "goal": [0, -2.5],
+                    "radius": 0.15,
+                    "neighbours": [{"position": [0.4, 2.3], "velocity": [0, -0.3],
+                                    "radius": 0.15}],
+                    "obstacles": [{"centre": [0, 0], "radius": 0.5}]})
+    cmd["u"], cmd["cbf_params"], cmd["status"], cmd["delta"], cmd["truncated"]
+
+or as a server of JSON lines, one observation in, one command out::
+
+    python controller/loader.py [FOLDER] < observations.jsonl
+
+The observation is the JSON of ``jcbf.robot.Observation.from_dict`` and is checked the
+same way (errors name the field, ``neighbours[2].position``); it is padded into the
+artifact's K neighbour and M obstacle slots by the rule of ``jcbf/robot/padding.py``
+(items more than ``range_slack`` m beyond sigma dropped, the nearest kept when more
+remain than slots, ``truncated`` reported), whose constants come from ``schema.json``.
+``tests/test_export.py`` checks both against jcbf's own, and the commands against
+``RobotController.act``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import IO, Any
+
+import jax
+import numpy as np
+
+SCHEMA_FILE = "schema.json"
+FUNCTION_FILE = "controller.jax"
+FORMAT = "jcbf-exported-controller"
+FORMAT_VERSION = 1
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+_TOP_KEYS = ("position", "velocity", "goal", "radius", "neighbours", "obstacles")
+_REQUIRED_TOP = ("position", "velocity", "goal", "radius")
+_NEIGHBOUR_KEYS = ("position", "velocity", "radius")
+_OBSTACLE_KEYS = ("centre", "radius")
+
+
+class InputError(ValueError):
+    """A bad observation or artifact; ``str(err) == f"{field}{sep}{detail}"``, as
+    ``jcbf.common.errors.InputError`` (redefined here so that this file needs no jcbf)."""
+
+    def __init__(self, field: str, detail: str, sep: str = " "):
+        super().__init__(f"{field}{sep}{detail}")
+        self.field, self.detail, self.sep = field, detail, sep
+
+
+# -- checking an observation (the rules of jcbf/robot/observation.py) ----------------------
+
+
+def _vector(field: str, value: Any) -> np.ndarray:
+    """[2] float64, finite and within float32's range."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(field, f"must be 2 finite numbers, got {value!r}") from None
+    if arr.shape != (2,) or isinstance(value, str | bytes):
+        raise InputError(field, f"must be 2 finite numbers [x, y], got {value!r}")
+    if not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > _FLOAT32_MAX):
+        raise InputError(field, f"must be 2 finite numbers, got {arr.tolist()}")
+    return arr
+
+
+def _radius(field: str, value: Any, *, positive: bool) -> float:
+    """A finite radius >= 0 (> 0 when `positive`), within float32's range."""
+    bound = "> 0" if positive else ">= 0"
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InputError(field, f"must be a finite number {bound}, got {value!r}")
+    number = float(value)
+    if not (math.isfinite(number) and number <= _FLOAT32_MAX
+            and (number > 0 if positive else number >= 0)):
+        raise InputError(field, f"must be a finite number {bound}, got {value!r}")
+    return number
+
+
+def _check_keys(field: str, what: str, data: Any, keys: Sequence[str],
+                required: Sequence[str]) -> None:
+    if not isinstance(data, Mapping):
+        raise InputError(field or "observation", f"must be an object with keys {list(keys)}, "
+                         f"got {type(data).__name__}")
+    for key in data:
+        if key not in keys:
+            raise InputError(f"{field}.{key}" if field else str(key),
+                             f"is not a key of {what} (expected one of {list(keys)})")
+    for key in required:
+        if key not in data:
+            raise InputError(f"{field}.{key}" if field else key, "is missing")
+
+
+def _items(field: str, value: Any) -> list:
+    if isinstance(value, str | bytes | Mapping) or not isinstance(value, Sequence):
+        raise InputError(field, f"must be a list, got {type(value).__name__}")
+    return list(value)
+
+
+def check_observation(data: Any, same_position: float) -> dict[str, np.ndarray]:
+    """A plain-dict observation checked, as float64 arrays: position, velocity, goal [2];
+    radius []; neighbour_positions, neighbour_velocities [n, 2]; neighbour_radii [n];
+    obstacle_centres [m, 2]; obstacle_radii [m] (m, m/s). A neighbour closer than
+    `same_position` m to the robot is refused (its CBF row would have no normal)."""
+    _check_keys("", "an observation", data, _TOP_KEYS, _REQUIRED_TOP)
+    out = {name: _vector(name, data[name]) for name in ("position", "velocity", "goal")}
+    out["radius"] = np.float64(_radius("radius", data["radius"], positive=True))
+    rows: dict[str, list] = {"neighbour_positions": [], "neighbour_velocities": [],
+                             "neighbour_radii": [], "obstacle_centres": [],
+                             "obstacle_radii": []}
+    for k, item in enumerate(_items("neighbours", data.get("neighbours", ()))):
+        field = f"neighbours[{k}]"
+        _check_keys(field, "a neighbour", item, _NEIGHBOUR_KEYS, _NEIGHBOUR_KEYS)
+        p = _vector(f"{field}.position", item["position"])
+        if float(np.hypot(*(p - out["position"]))) < same_position:
+            raise InputError(f"{field}.position", f"{p.tolist()} is the robot's own position")
+        rows["neighbour_positions"].append(p)
+        rows["neighbour_velocities"].append(_vector(f"{field}.velocity", item["velocity"]))
+        rows["neighbour_radii"].append(_radius(f"{field}.radius", item["radius"],
+                                               positive=False))
+    for k, item in enumerate(_items("obstacles", data.get("obstacles", ()))):
+        field = f"obstacles[{k}]"
+        _check_keys(field, "an obstacle", item, _OBSTACLE_KEYS, _OBSTACLE_KEYS)
+        rows["obstacle_centres"].append(_vector(f"{field}.centre", item["centre"]))
+        rows["obstacle_radii"].append(_radius(f"{field}.radius", item["radius"],
+                                              positive=False))
+    for name, values in rows.items():
+        shape = (0,) if name.endswith("radii") else (0, 2)
+        out[name] = np.array(values, np.float64).reshape(-1, *shape[1:]) if values \
+            else np.zeros(shape)
+    return out
+
+
+# -- padding (the rule of jcbf/robot/padding.py) -------------------------------------------
+
+
+def _keep(distance: np.ndarray, reach: float, capacity: int) -> tuple[np.ndarray, int]:
+    """Indices of the (at most `capacity`) nearest items within `reach`, in their given
+    order, and how many within reach found no slot."""
+    in_range = np.flatnonzero(distance <= reach)
+    if in_range.size <= capacity:
+        return in_range, 0
+    nearest = in_range[np.argsort(distance[in_range], kind="stable")[:capacity]]
+    return np.sort(nearest), int(in_range.size - capacity)
+
+
+def pad(obs: Mapping[str, np.ndarray], max_neighbours: int, max_obstacles: int,
+        sigma: float, range_slack: float, empty_slot_distance: float
+        ) -> tuple[dict[str, np.ndarray], bool]:
+    """(the exported function's inputs by name, truncated) for a checked observation.
+
+    Neighbours are ranked by centre distance, obstacles by surface distance (centre
+    distance - radius); empty slots are masked and placed `empty_slot_distance`,
+    2 x that, ... m from the robot along +x (obstacles also that far along +y)."""
+    p = obs["position"]
+    kept_n, dropped_n = _keep(np.linalg.norm(obs["neighbour_positions"] - p, axis=1),
+                              sigma + range_slack, max_neighbours)
+    surface = np.linalg.norm(obs["obstacle_centres"] - p, axis=1) - obs["obstacle_radii"]
+    kept_o, dropped_o = _keep(surface, sigma + range_slack, max_obstacles)
+
+    def slots(count: int, offset_y: float) -> np.ndarray:
+        along = empty_slot_distance * (1.0 + np.arange(count))
+        return p[None, :] + along[:, None] * np.array([1.0, 0.0]) + np.array([0.0, offset_y])
+
+    k, ko = kept_n.size, kept_o.size
+    positions = slots(max_neighbours, 0.0)
+    positions[:k] = obs["neighbour_positions"][kept_n]
+    velocities = np.zeros((max_neighbours, 2))
+    velocities[:k] = obs["neighbour_velocities"][kept_n]
+    radii = np.zeros(max_neighbours)
+    radii[:k] = obs["neighbour_radii"][kept_n]
+    centres = slots(max_obstacles, empty_slot_distance)
+    centres[:ko] = obs["obstacle_centres"][kept_o]
+    o_radii = np.zeros(max_obstacles)
+    o_radii[:ko] = obs["obstacle_radii"][kept_o]
+
+    f32 = lambda x: np.asarray(x, np.float32)
+    inputs = {"position": f32(p), "velocity": f32(obs["velocity"]), "goal": f32(obs["goal"]),
+              "radius": f32(obs["radius"]), "neighbour_positions": f32(positions),
+              "neighbour_velocities": f32(velocities), "neighbour_radii": f32(radii),
+              "neighbour_mask": np.arange(max_neighbours) < k,
+              "obstacle_centres": f32(centres), "obstacle_radii": f32(o_radii),
+              "obstacle_mask": np.arange(max_obstacles) < ko}
+    return inputs, bool(dropped_n or dropped_o)
+
+
+# -- the artifact --------------------------------------------------------------------------
+
+
+class ExportedController:
+    """An artifact folder, deserialised. ``schema``: its schema.json; ``max_neighbours``
+    (K), ``max_obstacles`` (M), ``sigma`` (m): its sizes; :meth:`act` the command."""
+
+    def __init__(self, folder: str | Path):
+        folder = Path(folder)
+        where = lambda detail: InputError("controller", f"'{folder}' {detail}", sep=": ")
+        if not folder.is_dir():
+            raise where("is not a folder")
+        try:
+            schema = json.loads((folder / SCHEMA_FILE).read_text(encoding="utf-8"))
+            blob = (folder / FUNCTION_FILE).read_bytes()
+        except FileNotFoundError as err:
+            raise where(f"is not an exported controller: no {Path(err.filename).name}") \
+                from None
+        except (OSError, ValueError) as err:
+            raise where(f"cannot be read: {err}") from None
+        if not isinstance(schema, dict) or schema.get("format") != FORMAT:
+            raise where(f"{SCHEMA_FILE} is not a {FORMAT} schema")
+        if schema.get("format_version") != FORMAT_VERSION:
+            raise where(f"{SCHEMA_FILE} has format_version {schema.get('format_version')!r}; "
+                        f"this loader reads {FORMAT_VERSION}")
+        try:
+            exported = jax.export.deserialize(bytearray(blob))
+        except Exception as err:  # any decoding failure means a bad file
+            raise where(f"has an unreadable {FUNCTION_FILE}: {type(err).__name__}: "
+                        f"{err}") from None
+        self.folder = folder
+        self.schema = schema
+        self.exported = exported
+        try:
+            self.max_neighbours = int(schema["max_neighbours"])
+            self.max_obstacles = int(schema["max_obstacles"])
+            self.sigma = float(schema["sigma"])
+            self._inputs = [(spec["name"], tuple(spec["shape"]), np.dtype(spec["dtype"]))
+                            for spec in schema["inputs"]]
+        except (KeyError, TypeError, ValueError) as err:
+            raise where(f"has a malformed {SCHEMA_FILE}: {type(err).__name__}: {err}") \
+                from None
+        # One compile per process, on the first call (Exported.call alone re-traces).
+        self._call = jax.jit(exported.call)
+
+    def pad(self, observation: Any) -> tuple[dict[str, np.ndarray], bool]:
+        """(the padded inputs by name, truncated) of a plain-dict observation; InputError
+        naming the field when it is bad."""
+        obs = check_observation(observation, float(self.schema["same_position"]))
+        rule = self.schema["padding"]
+        return pad(obs, self.max_neighbours, self.max_obstacles, self.sigma,
+                   float(rule["range_slack"]), float(rule["empty_slot_distance"]))
+
+    def act_padded(self, inputs: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """The raw outputs (u [2], cbf_params [4], status [], delta [], reached []) of
+        padded inputs by name (shapes and dtypes of ``schema["inputs"]``; checked, errors
+        naming the input)."""
+        args = []
+        for name, shape, dtype in self._inputs:
+            if name not in inputs:
+                raise InputError(name, "is missing")
+            arr = np.asarray(inputs[name])
+            if arr.shape != shape:
+                raise InputError(name, f"must have shape {list(shape)}, got {list(arr.shape)}")
+            if dtype.kind == "f" and not np.all(np.isfinite(arr)):
+                raise InputError(name, "must be finite")
+            args.append(arr.astype(dtype, copy=False))
+        out = jax.device_get(self._call(*args))
+        return {spec["name"]: np.asarray(value)
+                for spec, value in zip(self.schema["outputs"], out, strict=True)}
+
+    def act(self, observation: Any) -> dict[str, Any]:
+        """The command for a plain-dict observation, as ``jcbf.robot.Command.to_dict``:
+        u [2] (m/s), cbf_params {zeta_a, zeta_o, eta_a, eta_o}, status ("reached" or the
+        solver's verdict), solver_status (int code), delta, truncated."""
+        inputs, truncated = self.pad(observation)
+        out = self.act_padded(inputs)
+        code = int(out["status"])
+        status = "reached" if bool(out["reached"]) else self.schema["status_codes"][str(code)]
+        return {"u": out["u"].tolist(),
+                "cbf_params": dict(zip(self.schema["cbf_param_names"],
+                                       out["cbf_params"].tolist(), strict=True)),
+                "status": status, "solver_status": code, "delta": float(out["delta"]),
+                "truncated": truncated}
+
+
+def load(folder: str | Path) -> ExportedController:
+    """The artifact in `folder`; InputError naming ``controller`` if it is not one."""
+    return ExportedController(folder)
+
+
+# -- JSON lines ----------------------------------------------------------------------------
+
+
+def serve(act: Callable[[Any], Mapping[str, Any]], lines: Iterable[bytes | str],
+          out: IO[str], errors: tuple[type[BaseException], ...] = (InputError,)) -> None:
+    """For each line of `lines`, one JSON line on `out` (flushed): ``act(observation)``,
+    or ``{"error": message, "field": name}`` when the line is not JSON or `act` raises
+    one of `errors` (a bad observation). Every line gets exactly one answer, so a client
+    can pair them; the loop ends at the end of `lines`."""
+    for line in lines:
+        try:
+            data = json.loads(line)
+        except ValueError as err:  # JSONDecodeError, or bytes that are not UTF-8
+            reply: Mapping[str, Any] = {"error": f"observation is not valid JSON ({err})",
+                                        "field": "observation"}
+        else:
+            try:
+                reply = act(data)
+            except errors as err:
+                reply = {"error": str(err), "field": getattr(err, "field", None)}
+        out.write(json.dumps(reply) + "\n")
+        out.flush()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python loader.py [FOLDER]``: serve JSON lines on stdin/stdout with the artifact in
+    FOLDER (default: the folder of this file). Exit 2 with one line on stderr when it
+    cannot be loaded, 0 at the end of stdin."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if len(argv) > 1 or any(a.startswith("-") for a in argv):
+        print("usage: python loader.py [FOLDER] < observations.jsonl", file=sys.stderr)
+        return 2
+    try:
+        controller = load(argv[0] if argv else Path(__file__).resolve().parent)
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    serve(controller.act, sys.stdin.buffer, sys.stdout)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
