@@ -23,6 +23,7 @@ from jcbf.common.errors import InputError
 from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
 from jcbf.plot import plot_agent_trace, plot_metric_bars
 from jcbf.rollout.records import load_rollout, validate_record
+from jcbf.scenarios import get_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -502,3 +503,25 @@ def test_box_singularity_script(tmp_path, capsys):
     assert "| 22.5 |" in (out / "table.md").read_text()
     assert _script("box_singularity").main(["--angles", "x", "--out", str(out)]) == 2
     assert "--angles" in capsys.readouterr().err
+
+
+def test_robustness_script(run_dir, tmp_path):
+    out = tmp_path / "robustness"
+    robustness = _script("robustness")
+    assert robustness.main(["--quick", "--scenarios", "poc", "--online", f"poc={run_dir}",
+                            "--out", str(out)]) == 0
+    results = _json(out / "results.json")
+    assert results["test_seeds"] == [0, 1] and results["search_seeds"] == [1000, 1001]
+    methods = results["scenarios"]["poc"]
+    assert set(methods) == {"online", "best_fixed", "reciprocal"}
+    levels = methods["online"]["levels"]
+    assert len(levels) == len(robustness.LEVELS) == len(results["levels"])
+    # Perfect sensing through the perception path is the plain evaluation of the policy
+    # (jcbf.paper.evaluate_online: no perception at all), episode by episode.
+    policy = ex.load_run(run_dir)
+    plain = ex.evaluate_online(policy, get_scenario("poc"), [0, 1], max_steps=20)
+    for metric in ("episode_success", "deep_collisions", "min_clearance"):
+        np.testing.assert_allclose(levels[0][metric]["per_episode"],
+                                   plain.metrics[metric], rtol=1e-6, atol=1e-6)
+    _png(out / "poc.png")
+    assert "| perfect |" in (out / "table.md").read_text()
