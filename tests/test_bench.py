@@ -103,3 +103,25 @@ def test_gates_cli_writes_a_baseline(tmp_path):
     assert bench.main(["gates", "--baseline", str(path)]) == 0
     data = json.loads(path.read_text())
     assert set(data["figures"]) == set(GATE_SHAPES)
+
+
+def test_bench_robot_quick(tmp_path, capsys):
+    path = tmp_path / "robot.json"
+    assert bench.main(["robot", "--quick", "--json", str(path)]) == 0
+    report = json.loads(path.read_text())
+    rows = report["rows"]
+    assert {(r["neighbours"], r["path"]) for r in rows} == {
+        (k, p) for k in (2, 4) for p in ("act", "act_padded", "exported")}
+    for r in rows:
+        assert r["calls"] == 50 and 0 < r["p50_ms"] <= r["p99_ms"] <= r["max_ms"]
+    assert "| 4 | exported |" in capsys.readouterr().out
+    assert bench.main(["robot", "--neighbours", "0"]) == 2
+
+
+def test_latency_percentiles_by_hand():
+    from jcbf.bench.robot import percentiles
+    stats = percentiles([0.001] * 98 + [0.002, 0.010])  # seconds
+    assert stats["p50_ms"] == pytest.approx(1.0) and stats["max_ms"] == pytest.approx(10.0)
+    # numpy's linear interpolation: the 99th percentile of 100 values lies between
+    # the 99th (2 ms) and 100th (10 ms) sorted values, 0.01 of the way.
+    assert stats["p99_ms"] == pytest.approx(2.0 + 0.01 * 8.0)

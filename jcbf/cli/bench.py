@@ -6,6 +6,7 @@
                             [--osqp-batches 1,1024,4096] [--repeats 3] [--seed 0]
     python -m jcbf.bench env|train|reference|all [--json PATH] [--quick] [...]
     python -m jcbf.bench gates [--update-baseline] [--baseline PATH] [--json PATH]
+    python -m jcbf.bench robot [--neighbours 4,16,64] [--calls 2000] [--json PATH]
 
 Throughput is in **agent-steps/s** throughout (one agent's QP and step = one agent-step),
 timed after a warm-up call with ``block_until_ready``, best of a few repeats; compile time
@@ -20,6 +21,7 @@ obstacles) unless ``--scenario`` says otherwise.
   the same process, and report their ratios to it (:mod:`jcbf.bench.ratios`);
 * ``all`` (``make bench``): everything above; ``ratios`` in the JSON holds
   rollout_vs_reference, train_vs_reference and exact_vs_osqp;
+* ``robot``: one robot's command call by call, p50/p99 latency (:mod:`jcbf.bench.robot`);
 * ``gates``: the figures ``tests/test_perf_gates.py`` compares with
   ``tests/data/perf_baseline.json`` (:mod:`jcbf.bench.gates`); ``--update-baseline``
   rewrites the file.
@@ -49,6 +51,9 @@ from jcbf.bench.reference_bench import (
     check_reference_inputs,
 )
 from jcbf.bench.report import bench_table, gates_table, qp_table
+from jcbf.bench.robot import CALLS as ROBOT_CALLS
+from jcbf.bench.robot import NEIGHBOURS as ROBOT_NEIGHBOURS
+from jcbf.bench.robot import bench_robot, robot_table
 from jcbf.bench.rollouts import bench_env, check_env_inputs
 from jcbf.bench.timing import machine_info, progress
 from jcbf.bench.train import bench_train, check_train_inputs
@@ -118,6 +123,27 @@ def add_qp_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=3,
                         help="timed repeats per measurement; the best is kept (default: 3)")
     parser.add_argument("--seed", type=int, default=0, help="instance seed (default: 0)")
+
+
+def add_robot_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_json(parser)
+    parser.add_argument("--neighbours", default=",".join(map(str, ROBOT_NEIGHBOURS)),
+                        help="sensed neighbours K, slots sized to K (default: %(default)s)")
+    parser.add_argument("--calls", type=int, default=ROBOT_CALLS,
+                        help="timed single calls per path and K (default: %(default)s)")
+    parser.add_argument("--quick", action="store_true", help="2 x 50 calls (tests)")
+    parser.add_argument("--seed", type=int, default=0, help="observation seed (default 0)")
+
+
+def run_robot(args: argparse.Namespace) -> int:
+    _check_json(args.json)
+    neighbours = "2,4" if args.quick else args.neighbours
+    calls = 50 if args.quick else args.calls
+    report = bench_robot(_int_list(neighbours, "neighbours"), calls, args.seed)
+    report["machine"] = machine_info()
+    print(robot_table(report))
+    _write_report(args.json, report)
+    return 0
 
 
 def add_gates_arguments(parser: argparse.ArgumentParser) -> None:
@@ -360,6 +386,9 @@ SUBCOMMANDS: dict[str, tuple[str, Callable, Callable]] = {
                   add_reference_arguments, run_reference),
     "all": ("reference, train, env and qp in one process, with the ratios (make bench)",
             add_all_arguments, run_all),
+    "robot": ("one robot's command, call by call: p50/p99 latency of RobotController.act, "
+              "its jitted core and the exported artifact, for 4, 16 and 64 neighbours",
+              add_robot_arguments, run_robot),
     "gates": ("the CI speed gates: cost-analysis figures vs tests/data/perf_baseline.json, "
               "compile counts; --update-baseline rewrites the baseline",
               add_gates_arguments, run_gates),

@@ -14,8 +14,9 @@ artifact that runs without jcbf, flax, optax or orbax (README, Robot controller,
 ``python -m jcbf.export`` is the command line (:mod:`jcbf.cli.export`).
 
 Layering: jcbf.export sits above jcbf.robot (it exports a RobotController) and below
-jcbf.cli. This ``__init__`` imports nothing, so that ``import jcbf.export.loader`` loads
-jax and numpy only; :func:`export_controller` is resolved on first use.
+jcbf.bench (which times the exported function) and jcbf.cli. This ``__init__`` imports
+nothing, so that ``import jcbf.export.loader`` loads jax and numpy only;
+:func:`export_controller` is resolved on first use.
 """
 
 from __future__ import annotations
