@@ -73,14 +73,19 @@ gifs: $(STAMP)
 	  || exit 1; \
 	done
 
-## The paper's experiments (Figs. 2, 4, 5) at the scripts' CPU-friendly defaults, into
-## results/<experiment>/, then results/summary.md. Trained runs are kept in
-## results/<experiment>/.../run and reused by the next `make experiments`.
-## Paper scale and smoke tests: see `python experiments/poc.py --help`.
+## The paper's experiments (Figs. 2, 4, 5), tested fairly (README, Results): every fixed
+## CBF is grid-searched on seeds 1000..1019 and every method tested on seeds 0..19; each
+## learned row trains 3 seeds (80 updates of 1,024 x 8 steps) with learning curves on the
+## search seeds. Then the box-bound check of the singularity, the robustness to sensing
+## (which plays the runs trained above), and results/summary.md. Trained runs are kept in
+## results/<experiment>/.../run/seed<k> and reused by the next `make experiments`.
+## About 1 h 40 min on 2 CPU cores; smoke tests: `python experiments/<name>.py --quick`.
 experiments: $(STAMP)
 	$(PY) experiments/poc.py --out results/poc
 	$(PY) experiments/feasibility.py --out results/feasibility
 	$(PY) experiments/generalization.py --out results/generalization
+	$(PY) experiments/box_singularity.py --out results/box_singularity
+	$(PY) experiments/robustness.py --out results/robustness
 	$(PY) experiments/summary.py --results results
 
 clean:

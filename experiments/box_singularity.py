@@ -120,6 +120,10 @@ def main(argv: list[str] | None = None) -> int:
                                       "middle": MIDDLE, "rows": rows}, "results.json")
     text = table(rows)
     write_text(out / "table.md", text, "table.md")
+    write_text(out / "summary.md", "## The box bound and the collinear singularity\n\n"
+               "One agent, its obstacle centred on its line, the line rotated by the angle "
+               f"(experiments/box_singularity.py; u_max = {controller.u_max:g} m/s).\n\n"
+               + text, "summary")
     print(text)
     return 0
 

@@ -258,6 +258,10 @@ def main(argv: list[str] | None = None) -> int:
         plot(name, results["scenarios"][name], out / f"{name}.png")
         write_json(out / "results.json", results, "results.json")
         write_text(out / "table.md", table(results), "table.md")
+        write_text(out / "summary.md", "## Robustness to sensing (issue 15)\n\nTest seeds "
+                   f"{test_seeds[0]}..{test_seeds[-1]}; online CBF: mean ± std across its "
+                   "training seeds; plots: `<scenario>.png`.\n\n" + table(results),
+                   "summary")
     print(table(results))
     return 0
 

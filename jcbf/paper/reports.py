@@ -18,7 +18,7 @@ from jcbf.paper.methods import Evaluation
 from jcbf.paper.runs import TrainedPolicy
 
 # The experiments of `make experiments`, in the order of results/summary.md.
-EXPERIMENTS = ("poc", "feasibility", "generalization")
+EXPERIMENTS = ("poc", "feasibility", "generalization", "box_singularity", "robustness")
 SUMMARY_FILE = "summary.md"
 RESULTS_FILE = "results.json"
 CONFIG_FILE = "config.json"
