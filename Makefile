@@ -56,13 +56,13 @@ figures: $(STAMP)
 
 ## The README's animations (docs/viewer/): the online CBF of a trained run (GIF_RUN, by
 ## default a narrow_passage run of experiments/ablation.py) and the best collision-free
-## fixed CBF of a grid search, on narrow_passage and singularity, all on seed 1000 (the
+## fixed CBF of a grid search, on narrow_passage and singularity_collinear, all on seed 1000 (the
 ## sweep's first seed; the searches use seeds 1000..1019, never the test seeds 0..19).
 GIF_RUN ?= results/goal/narrow_passage/base/seed0
 GIF_OUT := results/gifs
 gifs: $(STAMP)
 	mkdir -p docs/viewer
-	for s in narrow_passage singularity; do \
+	for s in narrow_passage singularity_collinear; do \
 	  $(PY) -m jcbf.sweep --scenario $$s --first-seed 1000 --html --out $(GIF_OUT)/fixed_$$s && \
 	  $(PY) -m jcbf.evaluate --checkpoint $(GIF_RUN) --scenario $$s --episodes 1 \
 	    --first-seed 1000 --figures 0 --html --out $(GIF_OUT)/online_$$s && \
