@@ -5,7 +5,9 @@
 * :mod:`~jcbf.scenarios.files`: the JSON schema of DESIGN 3 (:func:`load_scenario_file`,
   :func:`scenario_from_json`, :func:`scenario_to_json`, :func:`write_scenario_file`);
 * :mod:`~jcbf.scenarios.named`: :data:`NAMED_SCENARIOS`, the built-in layouts, and
-  :func:`get_scenario`.
+  :func:`get_scenario`;
+* :mod:`~jcbf.scenarios.random_layout`: :func:`random_scenario`, large seeded random
+  layouts at constant density (arena side :func:`arena_side`).
 
 The ``--scenario`` / ``--scenario-file`` flags are :mod:`jcbf.cli.common`'s.
 """
@@ -27,6 +29,7 @@ from jcbf.scenarios.named import (
     singularity,
     singularity_collinear,
 )
+from jcbf.scenarios.random_layout import arena_side, random_scenario
 from jcbf.scenarios.types import (
     AGENT_RADIUS,
     MAX_STEPS,
@@ -40,8 +43,8 @@ from jcbf.scenarios.types import (
 
 __all__ = [
     "AGENT_RADIUS", "MAX_STEPS", "NAMED_SCENARIOS", "OBSTACLE_RADIUS", "OPTIONAL_KEYS",
-    "REQUIRED_KEYS", "Scenario", "ScenarioError", "cross", "cross_dense", "generalization",
-    "get_scenario", "load_scenario_file", "narrow_passage", "poc", "scenario_from_json",
-    "scenario_to_json", "singularity", "singularity_collinear", "validate_scenario",
-    "write_scenario_file",
+    "REQUIRED_KEYS", "Scenario", "ScenarioError", "arena_side", "cross", "cross_dense",
+    "generalization", "get_scenario", "load_scenario_file", "narrow_passage", "poc",
+    "random_scenario", "scenario_from_json", "scenario_to_json", "singularity",
+    "singularity_collinear", "validate_scenario", "write_scenario_file",
 ]
