@@ -23,7 +23,8 @@ one compiled program (jcbf.rollout.compiled_perception_episodes). The perception
 act on what each robot senses, never on the true state: Gaussian noise on neighbour and
 obstacle positions (and on velocities), a delay of k steps on neighbours' information,
 messages dropped with probability q (the velocity is unknown and predicted as 0), and a
-margin added to the robot's own radius in its CBF rows, the usual remedy. Collisions are
+margin (0.05 or 0.1 m) added to the robot's own radius in its CBF rows, the usual remedy,
+alone and at several levels of each model. Collisions are
 judged on the true state and radii.
 
 Writes in OUT: results.json (every method x level: mean, std and per-episode values),
@@ -56,23 +57,28 @@ from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
 
 SCENARIOS = ("generalization", "narrow_passage")
 DEFAULT_RUNS = {"generalization": "results/generalization/run"}
-# (model, level value, config). The first is perfect sensing; margin rows add 0.1 m to the
-# worst level of each model.
+# (model, level value, config). The first is perfect sensing; the "+ margin" rows add a
+# margin (m) to the robot's own radius at a level of that model; "margin" alone is the
+# margin's own cost with perfect sensing.
 NOISE = (0.01, 0.03, 0.1)
 VELOCITY_NOISE = (0.05, 0.15, 0.5)
 DELAY = (1, 3, 10)
 DROP = (0.25, 0.5, 1.0)
-MARGIN = 0.1
+MARGINS = (0.05, 0.1)
 LEVELS: tuple[tuple[str, float, PerceptionConfig], ...] = (
     ("perfect", 0.0, PerceptionConfig()),
     *(("position noise (m)", v, PerceptionConfig(position_noise=v)) for v in NOISE),
     *(("velocity noise (m/s)", v, PerceptionConfig(velocity_noise=v)) for v in VELOCITY_NOISE),
     *(("delay (steps)", v, PerceptionConfig(delay=v)) for v in DELAY),
     *(("dropped messages (p)", v, PerceptionConfig(drop=v)) for v in DROP),
-    ("position noise (m) + margin", NOISE[-1],
-     PerceptionConfig(position_noise=NOISE[-1], margin=MARGIN)),
-    ("delay (steps) + margin", DELAY[-1], PerceptionConfig(delay=DELAY[-1], margin=MARGIN)),
-    ("dropped messages (p) + margin", DROP[-1], PerceptionConfig(drop=DROP[-1], margin=MARGIN)),
+    *(("margin (m)", m, PerceptionConfig(margin=m)) for m in MARGINS),
+    ("position noise (m) + margin", 0.01, PerceptionConfig(position_noise=0.01, margin=0.05)),
+    ("position noise (m) + margin", 0.03, PerceptionConfig(position_noise=0.03, margin=0.1)),
+    ("position noise (m) + margin", 0.1, PerceptionConfig(position_noise=0.1, margin=0.1)),
+    ("velocity noise (m/s) + margin", 0.5, PerceptionConfig(velocity_noise=0.5, margin=0.1)),
+    ("delay (steps) + margin", 3, PerceptionConfig(delay=3, margin=0.05)),
+    ("delay (steps) + margin", 10, PerceptionConfig(delay=10, margin=0.1)),
+    ("dropped messages (p) + margin", 1.0, PerceptionConfig(drop=1.0, margin=0.1)),
 )
 MODELS = ("position noise (m)", "velocity noise (m/s)", "delay (steps)",
           "dropped messages (p)")
@@ -82,11 +88,11 @@ LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF",
 QUICK = {"seeds": 2, "grid": (2, 2), "max_steps": 20}
 
 
-def level_name(model: str, value: float) -> str:
+def level_name(model: str, value: float, config: PerceptionConfig) -> str:
     if model == "perfect":
         return model
     base, plus, _ = model.partition(" + margin")
-    return f"{base} = {value:g}" + (f", + {MARGIN:g} m margin" if plus else "")
+    return f"{base} = {value:g}" + (f", + {config.margin:g} m margin" if plus else "")
 
 
 def run_dirs(path: Path) -> list[Path]:
@@ -165,8 +171,8 @@ def table(results: dict) -> str:
                                   for c in ("success", "coll. > 1 mm", "min clear. (m)"))]
         lines += [f"### `{name}`\n", "| " + " | ".join(header) + " |",
                   "|" + "---|" * len(header)]
-        for k, (model, value, _) in enumerate(LEVELS):
-            cells = [level_name(model, value)]
+        for k, (model, value, config) in enumerate(LEVELS):
+            cells = [level_name(model, value, config)]
             for entry in methods.values():
                 if entry["levels"] is None:
                     cells += ["-"] * 3
@@ -190,8 +196,7 @@ def plot(name: str, methods: dict, out: Path) -> Path:
     for col, model in enumerate(MODELS):
         index = [0] + [k for k, (m, _, _) in enumerate(LEVELS) if m == model]
         xs = [0.0] + [LEVELS[k][1] for k in index[1:]]
-        margin_k = next(k for k, (m, _, _) in enumerate(LEVELS) if m == f"{model} + margin") \
-            if any(m == f"{model} + margin" for m, _, _ in LEVELS) else None
+        margin_ks = [k for k, (m, _, _) in enumerate(LEVELS) if m == f"{model} + margin"]
         for row, metric in enumerate(METRICS):
             ax = axes[row, col]
             for c, (method, entry) in enumerate(methods.items()):
@@ -199,15 +204,16 @@ def plot(name: str, methods: dict, out: Path) -> Path:
                     continue
                 ys = [entry["levels"][k][metric]["mean"] for k in index]
                 ax.plot(xs, ys, marker="o", ms=3, color=f"C{c}", label=LABELS[method])
-                if margin_k is not None:
-                    ax.plot([LEVELS[margin_k][1]], [entry["levels"][margin_k][metric]["mean"]],
+                if margin_ks:
+                    ax.plot([LEVELS[k][1] for k in margin_ks],
+                            [entry["levels"][k][metric]["mean"] for k in margin_ks],
                             marker="*", ms=9, ls="none", color=f"C{c}")
             if row == 0:
                 ax.set_title(model, fontsize=9)
             if col == 0:
                 ax.set_ylabel(titles[metric])
             if row == len(METRICS) - 1:
-                ax.set_xlabel("level (star: + 0.1 m margin)", fontsize=8)
+                ax.set_xlabel("level (stars: with a margin, table.md)", fontsize=8)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{name}: perception robustness, test seeds", fontsize=10)
     return save_png(fig, out)

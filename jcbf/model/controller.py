@@ -92,7 +92,23 @@ def clf_cbf_controls(state, cbf_params: jax.Array, params,
     """
     problems = agent_problems(state, cbf_params, params, sensed)
     sol = jax.vmap(lambda prob: qp.solve(prob, params.solver))(problems)
-    idle = state.reached | ~params.agent_mask
+    return _applied(sol, state.reached | ~params.agent_mask)
+
+
+def first_agent_controls(state, cbf_params: jax.Array, params) -> Controls:
+    """:func:`clf_cbf_controls` of agent 0 alone (u [1, 2], status [1], delta [1]): only
+    its QP is built and solved, with the same rows, solver and u = 0 rules, so that one
+    robot's controller (jcbf.robot, agent 0 of its local environment) does not solve its
+    neighbours' QPs too."""
+    problems = agent_problems(state, cbf_params, params)
+    own = jax.tree.map(lambda x: x[:1], problems)
+    sol = jax.vmap(lambda prob: qp.solve(prob, params.solver))(own)
+    return _applied(sol, state.reached[:1] | ~params.agent_mask[:1])
+
+
+def _applied(sol, idle: jax.Array) -> Controls:
+    """The controls to apply from solutions [A]: u = 0 (and status SOLVED) for idle agents
+    (reached, padding), u = 0 for an unsolved QP."""
     status = jnp.where(idle, qp.SOLVED, sol.status).astype(jnp.int32)
     moving = ~idle & (sol.status == qp.SOLVED)
     u = jnp.where(moving[:, None], sol.u, 0.0)

@@ -5,19 +5,19 @@ obstacle slots, masks) is read as a small environment of 1 + C agents and Co obs
 in which agent 0 is the robot (:func:`local_env`). Then the library's own functions
 compute what the batched environment computes for an agent: the policy's CBF parameters
 (:class:`jcbf.policies.FixedCBF`, or :class:`jcbf.policies.OnlineCBF` with
-``deterministic=True``, i.e. the mean), then :func:`jcbf.model.controller.clf_cbf_controls`
-(neighbourhoods within sigma by :mod:`jcbf.model.graph`, the rows of
+``deterministic=True``, i.e. the mean), then
+:func:`jcbf.model.controller.first_agent_controls`, the batched controller restricted to
+agent 0 (neighbourhoods within sigma by :mod:`jcbf.model.graph`, the rows of
 :func:`jcbf.model.cbf.agent_qp`, the configured solver, u = 0 when reached or not
-solved), of which agent 0's entries are the robot's command. Nothing is re-implemented
+solved): the robot's command. Nothing is re-implemented
 here, so there is one function per paper equation, as everywhere else.
 
 Why this is what the batched environment computes for agent i: everything agent i
 computes depends only on itself and its neighbours within sigma, bit for bit (README,
 Layout; ``tests/test_controller.py``, ``tests/test_policy.py``), and the local
 environment holds exactly those, with the velocity neighbour model's v_j = the
-neighbours' last velocities. The other agents of the local environment are computed too
-and thrown away (C + 1 small QPs and GNN nodes instead of 1): the price of reusing the
-batched functions unchanged. ``tests/test_robot.py`` checks the equivalence against the
+neighbours' last velocities. Only the robot's own QP is solved; the GNN still runs over
+the whole local graph (C + 1 nodes), of which agent 0's output is used. ``tests/test_robot.py`` checks the equivalence against the
 batched environment to 1e-6.
 
 :func:`agent_views` goes the other way, from an environment state to every agent's
@@ -34,7 +34,7 @@ from flax import struct
 
 from jcbf.config import ControllerConfig, PolicyConfig
 from jcbf.model import env
-from jcbf.model.controller import clf_cbf_controls
+from jcbf.model.controller import first_agent_controls
 from jcbf.policies import FixedCBF, OnlineCBF
 from jcbf.scenarios import Scenario
 
@@ -131,7 +131,7 @@ def command(policy_of, obs: PaddedObservation, base: env.EnvParams) -> RobotOutp
     policy ``(key, state) -> cbf_params [N, 4]`` of the local environment."""
     state, params = local_env(obs, base)
     theta = policy_of(params)(_UNUSED_KEY, state)
-    controls = clf_cbf_controls(state, theta, params)
+    controls = first_agent_controls(state, theta, params)
     return RobotOutput(u=controls.u[0], cbf_params=theta[0], status=controls.status[0],
                        delta=controls.delta[0], reached=state.reached[0])
 
