@@ -17,7 +17,8 @@ computes depends only on itself and its neighbours within sigma, bit for bit (RE
 Layout; ``tests/test_controller.py``, ``tests/test_policy.py``), and the local
 environment holds exactly those, with the velocity neighbour model's v_j = the
 neighbours' last velocities. Only the robot's own QP is solved; the GNN still runs over
-the whole local graph (C + 1 nodes), of which agent 0's output is used. ``tests/test_robot.py`` checks the equivalence against the
+the whole local graph (C + 1 nodes), of which agent 0's output is used.
+``tests/test_robot.py`` checks the equivalence against the
 batched environment to 1e-6.
 
 :func:`agent_views` goes the other way, from an environment state to every agent's
