@@ -160,7 +160,8 @@ def test_plot_learning_curve_with_gaps(tmp_path):
 
 
 def test_package_namespace():
-    names = {"plot_rollout", "plot_scenario", "plot_learning_curve", "plot_sweep_heatmap",
+    names = {"plot_rollout", "plot_scenario", "plot_learning_curve", "plot_quality_curves",
+             "plot_sweep_heatmap",
              "plot_metric_bars", "plot_agent_trace", "animate_rollout", "RolloutAnimation",
              "viewer_html", "write_viewer"}
     assert set(jcbf.plot.__all__) == names
