@@ -75,14 +75,8 @@ def run_scenario(name: str, scale: ex.Scale, search_seeds: list[int], test_seeds
                   else ex.train_config(name, scale).controller)
     fixed = ex.fixed_baselines(scenario, name, scale.grid, search_seeds, test_seeds,
                                controller, out / "search", scale.max_steps)
-    if given is not None:
-        learned = ex.evaluate_learned([given], scenario, search_seeds, test_seeds,
-                                      scale.max_steps)
-    else:
-        learned = ex.train_learned_row(
-            lambda seed: ex.train_config(name, scale, seed), scenario, out / "run",
-            scale.train_seeds, search_seeds, test_seeds, curve_every=scale.curve_every,
-            max_steps=scale.max_steps, progress=progress)
+    learned = ex.learned_row(name, scenario, scale, out / "run", search_seeds, test_seeds,
+                             given, progress)
     first = learned.mean[0]
     methods = [first, *fixed.tested.values()]
     for ev in methods:
@@ -90,10 +84,7 @@ def run_scenario(name: str, scale: ex.Scale, search_seeds: list[int], test_seeds
                             meta={"scenario": name, **learned.policies[0].describe()})
         plot.plot_rollout(ev.record(test_seeds[0]), out / f"{ev.method}.png",
                           title=f"{name}, {LABELS[ev.method]}, seed {test_seeds[0]}")
-    plot.plot_quality_curves({f"training seed {s}": c for s, c in
-                              zip(learned.train_seeds, learned.curves, strict=True)},
-                             out / "curves.png", threshold=ex.QUALITY,
-                             title=f"{name}: online CBF, mean action")
+    ex.plot_curves(learned, out / "curves.png", f"{name}: online CBF, mean action")
     cf = fixed.tested.get("best_fixed")
     online = learned.summary("mean")
     verdict = ex.claim_verdict(online["episode_success"]["mean"],

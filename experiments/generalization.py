@@ -113,14 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     controller = given.controller if given else ex.train_config(SCENARIO, scale).controller
     fixed = ex.fixed_baselines(scenario, SCENARIO, scale.grid, search_seeds, test_seeds,
                                controller, out / "search", scale.max_steps)
-    if given is not None:
-        learned = ex.evaluate_learned([given], scenario, search_seeds, test_seeds,
-                                      scale.max_steps)
-    else:
-        learned = ex.train_learned_row(
-            lambda seed: ex.train_config(SCENARIO, scale, seed), scenario, out / "run",
-            scale.train_seeds, search_seeds, test_seeds, curve_every=scale.curve_every,
-            max_steps=scale.max_steps, progress=not args.no_progress)
+    learned = ex.learned_row(SCENARIO, scenario, scale, out / "run", search_seeds,
+                             test_seeds, given, progress=not args.no_progress)
     random = ex.evaluate_random(scenario, test_seeds, controller, scale.max_steps)
     baselines = [*fixed.tested.values(), random]
     for ev in [learned.mean[0], *baselines]:
@@ -128,10 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                                                        **learned.policies[0].describe()})
     plot.plot_rollout(learned.mean[0].record(test_seeds[0]), out / "online.png",
                       title=f"{SCENARIO}, online CBF, seed {test_seeds[0]}")
-    plot.plot_quality_curves({f"training seed {s}": c for s, c in
-                              zip(learned.train_seeds, learned.curves, strict=True)},
-                             out / "curves.png", threshold=ex.QUALITY,
-                             title=f"{SCENARIO}: online CBF, mean action")
+    ex.plot_curves(learned, out / "curves.png", f"{SCENARIO}: online CBF, mean action")
     # Fig. 5b: mean ± std over the test layouts (the online CBF's pooled over its seeds).
     spread = {"online": {m: pooled(learned.mean, m) for m in BAR_METRICS}}
     spread.update({ev.method: {m: ev.summary[m] for m in BAR_METRICS} for ev in baselines})

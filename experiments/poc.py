@@ -80,15 +80,9 @@ def main(argv: list[str] | None = None) -> int:
         "train_config": to_jsonable(policy.config if policy else config),
     }, "config file")
 
-    if policy is not None:
-        learned = ex.evaluate_learned([policy], scenario, search_seeds, seeds,
-                                      scale.max_steps)
-    else:
-        learned = ex.train_learned_row(
-            lambda seed: ex.train_config(SCENARIO, scale, seed), scenario, out / "run",
-            scale.train_seeds, search_seeds, seeds, curve_every=scale.curve_every,
-            max_steps=scale.max_steps, progress=not args.no_progress)
-        policy = learned.policies[0]
+    learned = ex.learned_row(SCENARIO, scenario, scale, out / "run", search_seeds, seeds,
+                             policy, progress=not args.no_progress)
+    policy = learned.policies[0]
     online = learned.mean[0]
     record = online.record(seeds[0])
     low, high = ex.trace_extremes(record, args.agent)
@@ -109,10 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     for ev in methods[1:]:
         plot.plot_rollout(ev.record(seeds[0]), out / f"{ev.method}.png",
                           title=f"poc, {LABELS[ev.method]}, seed {seeds[0]}")
-    plot.plot_quality_curves({f"training seed {s}": c for s, c in
-                              zip(learned.train_seeds, learned.curves, strict=True)},
-                             out / "curves.png", threshold=ex.QUALITY,
-                             title="poc: online CBF, mean action")
+    ex.plot_curves(learned, out / "curves.png", "poc: online CBF, mean action")
 
     results = {"experiment": "poc", "scenario": SCENARIO, "seeds": seeds,
                "search_seeds": search_seeds, "agent": args.agent, "trace_seed": seeds[0],

@@ -116,9 +116,8 @@ def play(policy, params, seeds, levels) -> dict[str, np.ndarray]:
 def best_fixed(scenario, controller: ControllerConfig, search_seeds, grid, max_steps):
     """The best collision-free fixed CBF (zeta_a, zeta_o, eta_a, eta_o) on the search seeds,
     or None."""
-    result = sweep.run_sweep(scenario, sweep.parameter_grid(num_zeta=grid[0], num_eta=grid[1]),
-                             search_seeds, controller, max_steps, log=ex.log)
-    index = sweep.best_index(result.summary, "collision-free")
+    result, by_rank = ex.fixed.search_grid(scenario, grid, search_seeds, controller, max_steps)
+    index = by_rank["collision-free"]
     return None if index is None else result.grid[index]
 
 

@@ -115,3 +115,35 @@ def canonical_scenario() -> Scenario:
         goals=[[1.2, 1.0], [-1.0, 1.2], [0.0, -1.5]],
         obstacles=[[0.0, 0.0], [2.0, 1.5]],
     )
+
+
+def perturbed(net, seed, scale=0.3):
+    """Every leaf moved by scale * N(0, 1), so that the GNN's output varies with its input
+    (at initialisation the actor head is ~0 and every agent gets ~(1, 1, 1.5, 1.5))."""
+    rng = np.random.default_rng(seed)
+    return jax.tree.map(
+        lambda x: x + jnp.asarray(scale * rng.standard_normal(x.shape), x.dtype), net)
+
+
+def write_untrained_run(path, scenario, policy_config, *, step, num_envs, seed=5):
+    """A run folder as jcbf.train writes it, with one checkpoint at `step` of an untrained
+    runner whose weights are :func:`perturbed` (no PPO update is compiled: the
+    checkpoint's format is what matters). Returns (config, host net params)."""
+    import dataclasses
+
+    from jcbf.config import PPOConfig, TrainConfig
+    from jcbf.train import checkpoint
+    from jcbf.train.run_folder import build_runner, write_run_files
+
+    config = dataclasses.replace(
+        TrainConfig(), scenario=None, scenario_file=f"{scenario.name}.json", updates=step,
+        checkpoint_every=step, eval_episodes=0,
+        ppo=PPOConfig(num_envs=num_envs, num_steps=8, epochs=1, minibatches=1),
+        policy=policy_config)
+    write_run_files(path, config, scenario)
+    runner = build_runner(config, env.make_env_params(scenario, config.controller))
+    runner = runner.replace(net_params=perturbed(jax.device_get(runner.net_params), seed))
+    mngr = checkpoint.manager(path)
+    checkpoint.save(mngr, step, runner)
+    mngr.close()
+    return config, jax.device_get(runner.net_params)

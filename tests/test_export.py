@@ -11,25 +11,21 @@ jcbf.train does, as in tests/test_robot.py: no PPO update is compiled) and a fix
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import subprocess
 import sys
 import textwrap
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import make_scenario
+from conftest import make_scenario, write_untrained_run
 
 from jcbf.cli import export as export_cli
 from jcbf.cli import robot as robot_cli
 from jcbf.common.errors import InputError
-from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
+from jcbf.config import PolicyConfig
 from jcbf.export import artifact, loader
-from jcbf.model import env
 from jcbf.robot import Observation, RobotController, pad_observation
 
 K, M = 3, 2
@@ -43,25 +39,11 @@ SUBPROCESS_ENV = {**os.environ, "JAX_PLATFORMS": "cpu"}
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    """A run folder as jcbf.train writes it (updates=2, num_envs=4, hidden=16), with one
-    checkpoint at step 2 of a runner whose weights are perturbed (at initialisation the
-    actor head is ~0 and the GNN's output hardly depends on its input)."""
-    from jcbf.train import checkpoint
-    from jcbf.train.run_folder import build_runner, write_run_files
-
+    """A run folder as jcbf.train writes it, with one checkpoint at step 2 of an untrained
+    runner whose weights are perturbed (at initialisation the actor head is ~0 and the
+    GNN's output hardly depends on its input)."""
     path = tmp_path_factory.mktemp("run")
-    config = dataclasses.replace(
-        TrainConfig(), scenario=None, scenario_file="tiny.json", updates=2,
-        checkpoint_every=2, eval_episodes=0,
-        ppo=PPOConfig(num_envs=4, num_steps=8, epochs=1, minibatches=1), policy=POLICY)
-    write_run_files(path, config, TINY)
-    runner = build_runner(config, env.make_env_params(TINY, config.controller))
-    rng = np.random.default_rng(5)
-    net = jax.tree.map(lambda x: x + jnp.asarray(0.3 * rng.standard_normal(x.shape), x.dtype),
-                       jax.device_get(runner.net_params))
-    mngr = checkpoint.manager(path)
-    checkpoint.save(mngr, 2, runner.replace(net_params=net))
-    mngr.close()
+    write_untrained_run(path, TINY, POLICY, step=2, num_envs=4)
     return path
 
 

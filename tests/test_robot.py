@@ -10,18 +10,17 @@ so that each agent senses some of the others (sigma = 2 m) and not others.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import make_scenario
+from conftest import make_scenario, perturbed, write_untrained_run
 
 from jcbf import policies
 from jcbf.common.errors import InputError
-from jcbf.config import ControllerConfig, PolicyConfig, PPOConfig, TrainConfig
+from jcbf.config import ControllerConfig, PolicyConfig
 from jcbf.model import env, qp
 from jcbf.model.controller import clf_cbf_controls
 from jcbf.robot import (
@@ -49,14 +48,6 @@ TOL = dict(rtol=1e-6, atol=1e-6)
 
 def env_params(config: ControllerConfig) -> env.EnvParams:
     return env.make_env_params(SCENARIO, config, num_agents=N_PAD, num_obstacles=M_PAD)
-
-
-def perturbed(net, seed, scale=0.3):
-    """Every leaf moved by scale * N(0, 1), so that the GNN's output varies with its input
-    (at initialisation the actor head is ~0 and every agent gets ~(1, 1, 1.5, 1.5))."""
-    rng = np.random.default_rng(seed)
-    return jax.tree.map(
-        lambda x: x + jnp.asarray(scale * rng.standard_normal(x.shape), x.dtype), net)
 
 
 NET = perturbed(policies.init(jax.random.PRNGKey(1), env_params(VELOCITY), POLICY), 2)
@@ -389,23 +380,11 @@ TINY = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]], [[0
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    """A run folder as jcbf.train writes it, with one checkpoint of an untrained runner
-    (no PPO update is compiled: the checkpoint's format is what matters here)."""
-    from jcbf.train import checkpoint
-    from jcbf.train.run_folder import build_runner, write_run_files
-
+    """A run folder as jcbf.train writes it, with one checkpoint (step 3) of an untrained
+    runner (no PPO update is compiled: the checkpoint's format is what matters here)."""
     path = tmp_path_factory.mktemp("run")
-    config = dataclasses.replace(
-        TrainConfig(), scenario=None, scenario_file="tiny.json", updates=1,
-        checkpoint_every=1, eval_episodes=0,
-        ppo=PPOConfig(num_envs=2, num_steps=8, epochs=1, minibatches=1), policy=POLICY)
-    write_run_files(path, config, TINY)
-    runner = build_runner(config, env.make_env_params(TINY, config.controller))
-    runner = runner.replace(net_params=perturbed(jax.device_get(runner.net_params), 5))
-    mngr = checkpoint.manager(path)
-    checkpoint.save(mngr, 3, runner)
-    mngr.close()
-    return path, config, jax.device_get(runner.net_params)
+    config, net = write_untrained_run(path, TINY, POLICY, step=3, num_envs=2)
+    return path, config, net
 
 
 def test_from_run_loads_the_trained_policy_and_its_controller(run_dir):

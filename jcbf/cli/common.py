@@ -68,3 +68,15 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, required: bool = Tru
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The scenario selected by the arguments of :func:`add_scenario_arguments`."""
     return get_scenario(name=args.scenario, path=args.scenario_file)
+
+
+def add_checkpoint_slot_arguments(parser: argparse.ArgumentParser,
+                                  slots_note: str = "--checkpoint only") -> None:
+    """--step, --max-neighbours, --max-obstacles: which checkpoint of a run folder
+    (--checkpoint only), and a robot controller's slots (`slots_note` in their help)."""
+    parser.add_argument("--step", type=int, default=None,
+                        help="checkpoint step (default: the newest; --checkpoint only)")
+    parser.add_argument("--max-neighbours", type=int, default=None, metavar="K",
+                        help=f"neighbour slots ({slots_note})")
+    parser.add_argument("--max-obstacles", type=int, default=None, metavar="M",
+                        help=f"obstacle slots ({slots_note})")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from jcbf.cli.common import Parser, cli_main
+from jcbf.cli.common import Parser, add_checkpoint_slot_arguments, cli_main
 from jcbf.common.errors import InputError
 from jcbf.config import CBF_PARAM_NAMES
 from jcbf.export.artifact import DEFAULT_PLATFORMS, KNOWN_PLATFORMS, export_controller
@@ -36,12 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--fixed", nargs=4, type=float,
                         metavar=tuple(name.upper() for name in CBF_PARAM_NAMES),
                         help="a fixed CBF instead (zeta > 0, eta >= 1), paper constants")
-    parser.add_argument("--step", type=int, default=None,
-                        help="checkpoint step (default: the newest; --checkpoint only)")
-    parser.add_argument("--max-neighbours", type=int, default=None, metavar="K",
-                        help="neighbour slots (default 8, or what the run needs)")
-    parser.add_argument("--max-obstacles", type=int, default=None, metavar="M",
-                        help="obstacle slots (default 8, or what the run needs)")
+    add_checkpoint_slot_arguments(parser, "default 8, or what the run needs")
     parser.add_argument("--platforms", default=",".join(DEFAULT_PLATFORMS),
                         help=f"comma-separated, of {', '.join(KNOWN_PLATFORMS)} (default "
                              f"{','.join(DEFAULT_PLATFORMS)}); one that fails to lower is "

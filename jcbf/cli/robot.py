@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from jcbf.cli.common import Parser, cli_main
+from jcbf.cli.common import Parser, add_checkpoint_slot_arguments, cli_main
 from jcbf.common.errors import InputError
 from jcbf.export import loader
 from jcbf.robot import RobotController
@@ -38,12 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="an exported artifact folder (python -m jcbf.export)")
     source.add_argument("--checkpoint", metavar="RUN_DIR",
                         help="a jcbf.train run folder, run in-process")
-    serve.add_argument("--step", type=int, default=None,
-                       help="checkpoint step (default: the newest; --checkpoint only)")
-    serve.add_argument("--max-neighbours", type=int, default=None, metavar="K",
-                       help="neighbour slots (--checkpoint only)")
-    serve.add_argument("--max-obstacles", type=int, default=None, metavar="M",
-                       help="obstacle slots (--checkpoint only)")
+    add_checkpoint_slot_arguments(serve)
     return parser
 
 

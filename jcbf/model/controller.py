@@ -96,9 +96,10 @@ def clf_cbf_controls(state, cbf_params: jax.Array, params,
 
 
 def first_agent_controls(state, cbf_params: jax.Array, params) -> Controls:
-    """:func:`clf_cbf_controls` of agent 0 alone (u [1, 2], status [1], delta [1]): only
-    its QP is built and solved, with the same rows, solver and u = 0 rules, so that one
-    robot's controller (jcbf.robot, agent 0 of its local environment) does not solve its
+    """:func:`clf_cbf_controls` of agent 0 alone (u [1, 2], status [1], delta [1]): the
+    same rows, solver and u = 0 rules, but only agent 0's QP is solved (the rows are
+    built for every agent and sliced; XLA drops the unused ones), so that one robot's
+    controller (jcbf.robot, agent 0 of its local environment) does not solve its
     neighbours' QPs too."""
     problems = agent_problems(state, cbf_params, params)
     own = jax.tree.map(lambda x: x[:1], problems)

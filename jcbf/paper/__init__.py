@@ -20,7 +20,7 @@ Fig. 5; ``summary.py``; ``make experiments``).
 
 from jcbf.common.files import plain_json as jsonable
 from jcbf.common.files import write_json, write_text
-from jcbf.paper import learned
+from jcbf.paper import fixed, learned
 from jcbf.paper.fixed import FIXED_METHODS, FixedBaselines, fixed_baselines
 from jcbf.paper.learned import (
     QUALITY,
@@ -28,6 +28,8 @@ from jcbf.paper.learned import (
     across_seeds,
     evaluate_learned,
     format_time_to_quality,
+    learned_row,
+    plot_curves,
     train_learned_row,
 )
 from jcbf.paper.methods import (
@@ -74,8 +76,10 @@ from jcbf.train.run_folder import config_differences
 
 __all__ = [
     "FIXED_METHODS", "QUALITY", "SEARCH_FIRST_SEED", "TEST_FIRST_SEED", "TRAIN_SEEDS",
-    "FixedBaselines", "LearnedRow", "learned", "across_seeds", "check_disjoint", "evaluate_learned",
-    "fixed_baselines", "format_time_to_quality", "split_seeds", "train_learned_row",
+    "FixedBaselines", "LearnedRow",
+    "fixed", "learned", "across_seeds", "check_disjoint", "evaluate_learned",
+    "fixed_baselines", "format_time_to_quality", "learned_row", "plot_curves",
+    "split_seeds", "train_learned_row",
     "FAIR_LABELS", "FAIR_METRICS", "claim_verdict", "comparison_table",
     "CONFIG_FILE", "CPU_SCALE", "EXPERIMENTS", "METRIC_LABELS", "QUICK_SCALE", "RESULTS_FILE",
     "SUMMARY_FILE", "TABLE_METRICS", "Evaluation", "Scale", "TrainedPolicy",

@@ -48,21 +48,27 @@ class FixedBaselines:
         return out
 
 
+def search_grid(scenario: Scenario, grid_size: tuple[int, int], search_seeds: Sequence[int],
+                controller: ControllerConfig, max_steps: int | None = None
+                ) -> tuple[sweep.SweepResult, dict[str, int | None]]:
+    """The grid search on `search_seeds` and its best index by every ranking (None when
+    no combination qualifies)."""
+    grid = sweep.parameter_grid(num_zeta=grid_size[0], num_eta=grid_size[1])
+    result = sweep.run_sweep(scenario, grid, search_seeds, controller, max_steps, log=log)
+    return result, {rank: sweep.best_index(result.summary, rank) for rank in sweep.RANKS}
+
+
 def fixed_baselines(scenario: Scenario, name: str, grid_size: tuple[int, int],
                     search_seeds: Sequence[int], test_seeds: Sequence[int],
                     controller: ControllerConfig, out_dir: str | Path,
                     max_steps: int | None = None) -> FixedBaselines:
     """Grid-search `scenario` on `search_seeds` (outputs in `out_dir`, sweep.json with both
     seed ranges), then play the best combination of each ranking on `test_seeds`."""
-    num_zeta, num_eta = grid_size
-    zetas, etas = sweep.grid_axes(num_zeta=num_zeta, num_eta=num_eta)
-    grid = sweep.parameter_grid(num_zeta=num_zeta, num_eta=num_eta)
-    result = sweep.run_sweep(scenario, grid, search_seeds, controller, max_steps, log=log)
+    zetas, etas = sweep.grid_axes(num_zeta=grid_size[0], num_eta=grid_size[1])
+    result, by_rank = search_grid(scenario, grid_size, search_seeds, controller, max_steps)
     sweep.write_sweep(result, out_dir, scenario_name=name, zetas=zetas, etas=etas,
                       solver=controller.solver.name, rank="collision-free",
                       test_seeds=test_seeds)
-    summary = result.summary
-    by_rank = {rank: sweep.best_index(summary, rank) for rank in sweep.RANKS}
     chosen = {method: result.grid[by_rank[rank]] for method, rank in FIXED_METHODS.items()
               if by_rank[rank] is not None}
     tested = (evaluate_fixed(scenario, chosen, test_seeds, controller, max_steps)

@@ -28,10 +28,12 @@ import numpy as np
 from jcbf.config import TrainConfig
 from jcbf.paper.methods import Evaluation, evaluate_online, experiment_env_params
 from jcbf.paper.runs import TrainedPolicy, log, train_or_load
+from jcbf.paper.scale import Scale, train_config
+from jcbf.plot import plot_quality_curves
 from jcbf.rollout.runner import online_episodes
 from jcbf.scenarios import Scenario
 from jcbf.train import checkpoint
-from jcbf.train.run_folder import METRICS_FILE, load_policy
+from jcbf.train.run_folder import METRICS_FILE, load_policies
 
 # The paper's "all agents reach their destinations", as a rate over held-out episodes.
 QUALITY = 0.9
@@ -71,8 +73,7 @@ def learning_curve(policy: TrainedPolicy, scenario: Scenario, seeds: Sequence[in
     params = experiment_env_params(scenario, policy.controller, max_steps)
     per_update = policy.config.ppo.num_envs * policy.config.ppo.num_steps
     curve = []
-    for step in steps:
-        net_params, policy_config, _ = load_policy(policy.run_dir, step)
+    for net_params, policy_config, step in load_policies(policy.run_dir, steps):
         _, per_episode = online_episodes(net_params, policy_config, params, seeds)
         per_episode = jax.device_get(per_episode)
         point = {"update": int(step), "env_steps": int(step) * per_update,
@@ -196,6 +197,27 @@ def evaluate_learned(policies: Sequence[TrainedPolicy], scenario: Scenario,
         sampled.append(evaluate_sampled(policy, scenario, test_seeds, max_steps))
     return LearnedRow(tuple(p.config.seed for p in policies), tuple(policies), tuple(curves),
                       tuple(quality), tuple(mean), tuple(sampled))
+
+
+def learned_row(name: str, scenario: Scenario, scale: Scale, root: str | Path,
+                search_seeds: Sequence[int], test_seeds: Sequence[int],
+                given: TrainedPolicy | None = None, progress: bool = True) -> LearnedRow:
+    """An experiment's learned row on scenario `name`: the given run as its one training
+    seed, or else :func:`train_learned_row` of the scale's training seeds into `root`
+    (:func:`jcbf.paper.scale.train_config` of each)."""
+    if given is not None:
+        return evaluate_learned([given], scenario, search_seeds, test_seeds, scale.max_steps)
+    return train_learned_row(lambda seed: train_config(name, scale, seed), scenario, root,
+                             scale.train_seeds, search_seeds, test_seeds,
+                             curve_every=scale.curve_every, max_steps=scale.max_steps,
+                             progress=progress)
+
+
+def plot_curves(row: LearnedRow, out_path: str | Path, title: str) -> Path:
+    """The row's learning curves, one line per training seed, with the QUALITY line."""
+    return plot_quality_curves({f"training seed {s}": c for s, c in
+                                zip(row.train_seeds, row.curves, strict=True)},
+                               out_path, threshold=QUALITY, title=title)
 
 
 def evaluate_sampled(policy: TrainedPolicy, scenario: Scenario, seeds: Sequence[int],

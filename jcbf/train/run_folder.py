@@ -83,6 +83,16 @@ def load_policy(run_dir: Path, step: int | None = None):
     """(net_params, policy_config, step) from a run folder's checkpoint (default newest).
 
     Errors name the field ``step`` (the checkpoint asked for) or the run folder."""
+    loading = load_policies(run_dir, [step])
+    try:
+        return next(loading)
+    finally:
+        loading.close()  # closes the checkpoint manager now, not at garbage collection
+
+
+def load_policies(run_dir: Path, steps):
+    """:func:`load_policy` of each of `steps` (None: the newest), one after the other,
+    building the restore target (the config's initial runner) once for all of them."""
     config = read_run_config(run_dir)
     scenario = run_scenario(run_dir)
     env_params = env.make_env_params(scenario, config.controller)
@@ -92,16 +102,17 @@ def load_policy(run_dir: Path, step: int | None = None):
         raise InputError(f"'{run_dir}' has no {checkpoint.CHECKPOINT_DIR}/ folder")
     mngr = checkpoint.manager(run_dir, create=False)
     try:
-        if step is None:
-            step, runner = checkpoint.restore_latest(mngr, target)
-        else:
-            if step not in checkpoint.available_steps(mngr):
-                raise InputError.for_field("step", f"{step}: no such checkpoint; available: "
-                                           f"{checkpoint.available_steps(mngr)}")
-            step, runner = checkpoint.restore_step(mngr, step, target)
+        for step in steps:
+            if step is None:
+                step, runner = checkpoint.restore_latest(mngr, target)
+            else:
+                if step not in checkpoint.available_steps(mngr):
+                    raise InputError.for_field("step", f"{step}: no such checkpoint; "
+                                               f"available: {checkpoint.available_steps(mngr)}")
+                step, runner = checkpoint.restore_step(mngr, step, target)
+            yield runner.net_params, config.policy, step
     finally:
         mngr.close()
-    return runner.net_params, config.policy, step
 
 
 def _flatten(tree: dict, prefix: str = "") -> dict:
