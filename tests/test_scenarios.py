@@ -15,7 +15,12 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from jcbf.cli.common import add_scenario_arguments, cli_main, scenario_from_args
+from jcbf.cli.common import (
+    add_scenario_arguments,
+    cli_main,
+    scenario_from_args,
+    scenario_name_from_args,
+)
 from jcbf.common.errors import InputError
 from jcbf.scenarios import (
     NAMED_SCENARIOS,
@@ -23,6 +28,7 @@ from jcbf.scenarios import (
     ScenarioError,
     get_scenario,
     load_scenario_file,
+    random_scenario,
     scenario_to_json,
     validate_scenario,
     write_scenario_file,
@@ -590,6 +596,7 @@ def test_get_scenario_errors():
         get_scenario("nope")
     message = str(info.value)
     assert "'nope'" in message and all(name in message for name in NAMED_SCENARIOS)
+    assert "random(agents=N,obstacles=M,seed=S" in message
     with pytest.raises(ScenarioError, match="exactly one"):
         get_scenario()
     with pytest.raises(ScenarioError, match="exactly one"):
@@ -629,6 +636,71 @@ def test_cli_bad_file_exits_2_with_one_line(tmp_path, capsys):
     assert "starts[2] overlaps starts[0]" in lines[0]
     assert tiny_main(["--scenario", "poc"]) == 0
     assert capsys.readouterr().out == "poc\n"
+
+
+def test_random_layout_flags_select_a_random_scenario():
+    args = parser().parse_args(["--scenario", "random", "--agents", "8", "--obstacles", "1"])
+    assert scenario_name_from_args(args) == "random(agents=8,obstacles=1,seed=0)"
+    got, want = scenario_from_args(args), random_scenario(8, 1, 0)
+    for field in ("starts", "goals", "obstacles", "agent_radii", "obstacle_radii"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+    assert got.name == "random(agents=8,obstacles=1,seed=0)"
+    args = parser().parse_args(["--scenario", "random", "--agents", "12", "--obstacles", "0",
+                                "--layout-seed", "3", "--goal-distance", "2",
+                                "--layout-perturb", "0.1"])
+    name = "random(agents=12,obstacles=0,seed=3,goal_distance=2,perturb=0.1)"
+    assert scenario_name_from_args(args) == name
+    s = scenario_from_args(args)
+    assert s.name == name and s.perturb == 0.1
+    assert np.all(np.linalg.norm(s.goals - s.starts, axis=1) <= 2.0 + 1e-9)
+    # Named scenarios and files pass through unchanged.
+    assert scenario_name_from_args(parser().parse_args(["--scenario", "poc"])) == "poc"
+    args = parser().parse_args(["--scenario-file", str(DATA / "swap4.json")])
+    assert scenario_name_from_args(args) is None
+
+
+@pytest.mark.parametrize("argv, start", [
+    (["--scenario", "random", "--obstacles", "1"],
+     "error: --agents is required with --scenario random"),
+    (["--scenario", "random", "--agents", "8"],
+     "error: --obstacles is required with --scenario random"),
+    (["--scenario", "poc", "--agents", "8"], "error: --agents sets a random layout"),
+    (["--scenario-file", "x.json", "--goal-distance", "2"],
+     "error: --goal-distance sets a random layout"),
+    (["--scenario", "random", "--agents", "0", "--obstacles", "1"],
+     "error: --agents must be an integer >= 1, got 0"),
+    (["--scenario", "random", "--agents", "8", "--obstacles", "1", "--layout-seed", "-1"],
+     "error: --layout-seed must be an integer in [0, 2**32)"),
+    (["--scenario", "random", "--agents", "8", "--obstacles", "1", "--goal-distance", "0"],
+     "error: --goal-distance must be a finite number > 0"),
+    (["--scenario", "random", "--agents", "8", "--obstacles", "1", "--layout-perturb", "-1"],
+     "error: --layout-perturb must be a finite number >= 0"),
+    (["--scenario", "random(agents=8)"], "error: scenario 'random(agents=8)': missing key"),
+])
+def test_random_layout_flag_errors_name_the_flag(argv, start, capsys):
+    assert tiny_main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(start), lines
+
+
+def test_train_records_the_canonical_random_name():
+    from jcbf.cli import train as train_cli
+    from jcbf.config import TrainConfig
+
+    argv = ["--scenario", "random", "--agents", "8", "--obstacles", "1", "--layout-seed",
+            "2", "--goal-distance", "3.0", "--out", "unused"]
+    config = train_cli.config_from_args(train_cli.build_parser().parse_args(argv),
+                                        TrainConfig())
+    assert config.scenario == "random(agents=8,obstacles=1,seed=2,goal_distance=3)"
+    assert config.scenario_file is None
+    assert get_scenario(config.scenario).num_agents == 8  # the saved name rebuilds it
+    with pytest.raises(InputError) as err:
+        train_cli.config_from_args(
+            train_cli.build_parser().parse_args(["--agents", "8", "--out", "unused"]),
+            TrainConfig())
+    assert err.value.field == "--agents"
 
 
 def test_cli_subprocess_has_no_traceback(tmp_path):

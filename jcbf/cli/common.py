@@ -8,7 +8,8 @@ import sys
 from collections.abc import Callable, Mapping
 
 from jcbf.common.errors import InputError
-from jcbf.scenarios import NAMED_SCENARIOS, Scenario, get_scenario
+from jcbf.scenarios import Scenario, get_scenario, random_scenario_name
+from jcbf.scenarios.named import SCENARIO_NAMES_HELP
 
 EXIT_INPUT_ERROR = 2
 
@@ -55,19 +56,81 @@ class Parser(argparse.ArgumentParser):
         raise InputError(message)
 
 
+# The random-layout flags: flag -> (args dest, random_scenario_name's field it sets).
+RANDOM_LAYOUT_FLAGS = {
+    "--agents": ("agents", "num_agents"),
+    "--obstacles": ("obstacles", "num_obstacles"),
+    "--layout-seed": ("layout_seed", "seed"),
+    "--goal-distance": ("goal_distance", "goal_distance"),
+    "--layout-perturb": ("layout_perturb", "perturb"),
+}
+
+
 def add_scenario_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
-    """Add the mutually exclusive ``--scenario NAME`` / ``--scenario-file PATH``."""
+    """Add the mutually exclusive ``--scenario NAME`` / ``--scenario-file PATH``, and the
+    random-layout flags of :func:`add_random_layout_arguments`."""
     group = parser.add_mutually_exclusive_group(required=required)
     # No argparse `choices`: get_scenario reports unknown names as a one-line input error.
     group.add_argument("--scenario", metavar="NAME",
-                       help=f"named scenario: {', '.join(NAMED_SCENARIOS)}")
+                       help=f"named scenario: {SCENARIO_NAMES_HELP}; or random with "
+                            "--agents and --obstacles")
     group.add_argument("--scenario-file", metavar="PATH",
                        help="scenario JSON file (schema in DESIGN.md section 3)")
+    add_random_layout_arguments(parser)
+
+
+def add_random_layout_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add --agents, --obstacles, --layout-seed, --goal-distance, --layout-perturb: the
+    layout of ``--scenario random`` (:func:`jcbf.scenarios.random_scenario`). They all
+    default to None, so that :func:`scenario_name_from_args` can tell which were given."""
+    group = parser.add_argument_group("random layout (with --scenario random)")
+    group.add_argument("--agents", type=int, default=None, metavar="N",
+                       help="number of agents (>= 1; required with --scenario random)")
+    group.add_argument("--obstacles", type=int, default=None, metavar="M",
+                       help="number of obstacles (>= 0; required with --scenario random)")
+    group.add_argument("--layout-seed", type=int, default=None, metavar="S",
+                       help="seed of the layout (default 0)")
+    group.add_argument("--goal-distance", type=float, default=None, metavar="L",
+                       help="draw each goal within L m of its start (default: anywhere "
+                            "in the arena)")
+    group.add_argument("--layout-perturb", type=float, default=None, metavar="P",
+                       help="per-axis start/goal jitter (m) re-drawn every episode "
+                            "(default 0)")
+
+
+def scenario_name_from_args(args: argparse.Namespace) -> str | None:
+    """The scenario name the arguments select: ``--scenario random --agents N
+    --obstacles M ...`` gives the canonical ``random(agents=N,obstacles=M,seed=S,...)``
+    (:func:`jcbf.scenarios.random_scenario_name`), any other --scenario is returned as
+    given (None with --scenario-file or neither). The random-layout flags without
+    ``--scenario random``, or it without --agents/--obstacles, are an InputError naming
+    the flag."""
+    given = {flag: getattr(args, dest, None) for flag, (dest, _) in RANDOM_LAYOUT_FLAGS.items()}
+    if args.scenario != "random":
+        extra = [flag for flag, value in given.items() if value is not None]
+        if extra:
+            raise InputError.for_field(
+                extra[0], f"sets a random layout; use it with --scenario random "
+                f"(got {'--scenario ' + args.scenario if args.scenario else 'no --scenario'})")
+        return args.scenario
+    for flag in ("--agents", "--obstacles"):
+        if given[flag] is None:
+            raise InputError.for_field(flag, "is required with --scenario random")
+    flag_of_field = {field: flag for flag, (_, field) in RANDOM_LAYOUT_FLAGS.items()}
+    try:
+        return random_scenario_name(
+            given["--agents"], given["--obstacles"],
+            0 if given["--layout-seed"] is None else given["--layout-seed"],
+            goal_distance=given["--goal-distance"],
+            perturb=0.0 if given["--layout-perturb"] is None else given["--layout-perturb"])
+    except InputError as err:
+        # The library names random_scenario's fields; here the flags that set them.
+        raise err.renamed(flag_of_field.get(err.field, err.field)) from None
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
     """The scenario selected by the arguments of :func:`add_scenario_arguments`."""
-    return get_scenario(name=args.scenario, path=args.scenario_file)
+    return get_scenario(name=scenario_name_from_args(args), path=args.scenario_file)
 
 
 def add_checkpoint_slot_arguments(parser: argparse.ArgumentParser,

@@ -7,7 +7,9 @@
 * :mod:`~jcbf.scenarios.named`: :data:`NAMED_SCENARIOS`, the built-in layouts, and
   :func:`get_scenario`;
 * :mod:`~jcbf.scenarios.random_layout`: :func:`random_scenario`, large seeded random
-  layouts at constant density (arena side :func:`arena_side`).
+  layouts at constant density (arena side :func:`arena_side`), and their names
+  :func:`random_scenario_name` (``random(agents=N,obstacles=M,seed=S,...)``), which
+  :func:`get_scenario` accepts like the named ones.
 
 The ``--scenario`` / ``--scenario-file`` flags are :mod:`jcbf.cli.common`'s.
 """
@@ -29,7 +31,12 @@ from jcbf.scenarios.named import (
     singularity,
     singularity_collinear,
 )
-from jcbf.scenarios.random_layout import arena_side, random_scenario
+from jcbf.scenarios.random_layout import (
+    arena_side,
+    parse_random_name,
+    random_scenario,
+    random_scenario_name,
+)
 from jcbf.scenarios.types import (
     AGENT_RADIUS,
     MAX_STEPS,
@@ -44,7 +51,8 @@ from jcbf.scenarios.types import (
 __all__ = [
     "AGENT_RADIUS", "MAX_STEPS", "NAMED_SCENARIOS", "OBSTACLE_RADIUS", "OPTIONAL_KEYS",
     "REQUIRED_KEYS", "Scenario", "ScenarioError", "arena_side", "cross", "cross_dense",
-    "generalization", "get_scenario", "load_scenario_file", "narrow_passage", "poc",
-    "random_scenario", "scenario_from_json", "scenario_to_json", "singularity",
-    "singularity_collinear", "validate_scenario", "write_scenario_file",
+    "generalization", "get_scenario", "load_scenario_file", "narrow_passage",
+    "parse_random_name", "poc", "random_scenario", "random_scenario_name",
+    "scenario_from_json", "scenario_to_json", "singularity", "singularity_collinear",
+    "validate_scenario", "write_scenario_file",
 ]

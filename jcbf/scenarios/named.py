@@ -9,6 +9,7 @@ from collections.abc import Callable
 import numpy as np
 
 from jcbf.scenarios.files import load_scenario_file
+from jcbf.scenarios.random_layout import NAME_FORM, random_from_name
 from jcbf.scenarios.types import (
     AGENT_RADIUS,
     MAX_STEPS,
@@ -217,14 +218,24 @@ NAMED_SCENARIOS: dict[str, Callable[[], Scenario]] = {
 }
 
 
+# What a name may be, for error messages and --scenario's help.
+SCENARIO_NAMES_HELP = f"{', '.join(NAMED_SCENARIOS)}, or {NAME_FORM}"
+
+
 def get_scenario(name: str | None = None, path: str | os.PathLike | None = None) -> Scenario:
-    """The named scenario `name`, or the scenario file at `path` (exactly one of them)."""
+    """The named scenario `name`, or the scenario file at `path` (exactly one of them).
+
+    A name is one of :data:`NAMED_SCENARIOS` or a random layout's
+    ``random(agents=N,obstacles=M,seed=S[,goal_distance=L][,perturb=P])``
+    (:func:`~jcbf.scenarios.random_layout.random_scenario_name`), which builds
+    :func:`~jcbf.scenarios.random_scenario` under its canonical name.
+    """
     if (name is None) == (path is None):
         raise ScenarioError("give exactly one of a scenario name or a scenario file")
     if path is not None:
         return load_scenario_file(path)
-    if name not in NAMED_SCENARIOS:
-        raise ScenarioError(
-            f"unknown scenario {name!r}; choose one of: {', '.join(NAMED_SCENARIOS)}"
-        )
-    return NAMED_SCENARIOS[name]()
+    if name in NAMED_SCENARIOS:
+        return NAMED_SCENARIOS[name]()
+    if isinstance(name, str) and name.strip().startswith("random"):
+        return random_from_name(name)
+    raise ScenarioError(f"unknown scenario {name!r}; choose one of: {SCENARIO_NAMES_HELP}")
