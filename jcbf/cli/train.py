@@ -3,11 +3,14 @@
 ::
 
     python -m jcbf.train (--scenario NAME | --scenario-file F) --out RUN_DIR \
+        [--agents N --obstacles M [--layout-seed S] [--goal-distance L] \
+         [--layout-perturb P]  (with --scenario random)] \
         [--num-envs E] [--num-steps T] [--updates U] [--seed S] [--solver exact|osqp] \
         [--checkpoint-every K] [--eval-episodes N] [--learning-rate LR] \
         [--epochs K] [--minibatches B] [--objective team|individual] \
         [--truncation bootstrap|cut] [--neighbour-model velocity|reciprocal] \
         [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed]
+        [--aggregation sum|mean|attention]
 
 writes the run folder of :mod:`jcbf.train.run_folder`. ``--resume`` continues from the
 newest readable checkpoint with the saved config and RNG stream; only ``--updates`` (to
@@ -24,11 +27,12 @@ from pathlib import Path
 
 import jax
 
-from jcbf.cli.common import cli_main
+from jcbf.cli.common import add_random_layout_arguments, cli_main, scenario_name_from_args
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.common.validate import check_number
 from jcbf.config import (
+    AGGREGATIONS,
     NEIGHBOUR_MODELS,
     OBJECTIVES,
     SOLVERS,
@@ -39,6 +43,7 @@ from jcbf.config import (
 )
 from jcbf.evaluate import headline_means
 from jcbf.scenarios import get_scenario
+from jcbf.scenarios.named import SCENARIO_NAMES_HELP
 from jcbf.train import run_folder
 from jcbf.train.loop import check_devices, train
 from jcbf.train.run_folder import config_differences
@@ -54,8 +59,11 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m jcbf.train",
         description="Train the GNN CBF-tuning policy with PPO (one compiled update).")
     group = parser.add_mutually_exclusive_group()
-    group.add_argument("--scenario", metavar="NAME", help="named scenario (default poc)")
+    group.add_argument("--scenario", metavar="NAME",
+                       help=f"named scenario (default poc): {SCENARIO_NAMES_HELP}; or "
+                            "random with --agents and --obstacles")
     group.add_argument("--scenario-file", metavar="PATH", help="scenario JSON file")
+    add_random_layout_arguments(parser)
     parser.add_argument("--out", required=True, help="run folder")
     ppo, base = PPOConfig(), TrainConfig()
     parser.add_argument("--num-envs", type=int,
@@ -87,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
                              f"{TRAIN_COLLISION_PENALTY:g}; 0 = the paper's reward)")
     parser.add_argument("--paper-features", action="store_true", default=None,
                         help="paper-exact GNN inputs: no ego features, relative states only")
+    parser.add_argument("--aggregation", choices=AGGREGATIONS,
+                        help="GNN pooling over neighbours: sum (the paper's, default), mean "
+                             "or attention (density invariant; jcbf.policies.gnn)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its latest checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -114,8 +125,11 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
         if value is None:
             continue
         (ppo_kw if where == "ppo" else top)[dest] = value
+    # The canonical name of --scenario random (checks the random-layout flags), so that
+    # the saved config rebuilds the same layout.
+    scenario = scenario_name_from_args(args)
     if args.scenario is not None or args.scenario_file is not None:
-        top.update(scenario=args.scenario, scenario_file=args.scenario_file)
+        top.update(scenario=scenario, scenario_file=args.scenario_file)
     controller = base.controller
     if args.solver is not None:
         controller = dataclasses.replace(controller, solver=SolverConfig(name=args.solver))
@@ -129,6 +143,8 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
     policy_config = base.policy
     if args.paper_features:
         policy_config = dataclasses.replace(policy_config, ego_features=False)
+    if args.aggregation is not None:
+        policy_config = dataclasses.replace(policy_config, aggregation=args.aggregation)
     # The configs validate their fields; cli_main names the flag of a field at fault.
     ppo_config = dataclasses.replace(base.ppo, **ppo_kw)
     return dataclasses.replace(base, ppo=ppo_config, policy=policy_config,

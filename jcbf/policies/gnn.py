@@ -2,15 +2,35 @@
 
 ::
 
-    h_i = F_u( sum_j F_ma(e_ij) + sum_l F_mo(e_il) [, ego_i] )
+    h_i = F_u( AGG_j F_ma(e_ij) , AGG_l F_mo(e_il) [, ego_i] )
 
 with F_ma, F_mo, F_u MLPs shared by all agents, over the fixed-size edge arrays of
-:func:`jcbf.policies.features.local_graph`, aggregated with ``jax.ops.segment_sum``
-(static ``num_segments``). So the policy is decentralised (i's output depends on its
-neighbours only), permutation equivariant (shared functions, sum aggregation) and
-translation invariant (every feature is relative). Messages of masked edges are
-multiplied by the mask, so they contribute exactly 0 despite the MLP biases; padding
-agents get zero outputs (mean 0, value 0).
+:func:`jcbf.policies.features.local_graph`, aggregated per receiver with ``jax.ops``
+segment reductions (static ``num_segments``). So the policy is decentralised (i's output
+depends on its neighbours only), permutation equivariant (shared functions, aggregations
+symmetric in a receiver's edges) and translation invariant (every feature is relative).
+Messages of masked edges are multiplied by the mask (and get attention weight exactly 0),
+so they contribute exactly 0 despite the MLP biases; padding agents get zero outputs
+(mean 0, value 0).
+
+**Aggregation** (``PolicyConfig.aggregation``; AGG above), over the *real* edges into i:
+
+* ``"sum"`` (the paper's): ``sum_j m_ij``;
+* ``"mean"``: ``sum_j m_ij / max(n_i, 1)``, n_i = i's number of real edges;
+* ``"attention"``: ``sum_j a_ij m_ij`` with ``a_ij = softmax_j(w . m_ij)`` over i's real
+  edges, a scalar logit per edge from a bias-free Dense on the edge's message (the message
+  already sees the pair j -> i; a bias would cancel in the softmax). Its kernel starts at
+  0, so an untrained attention trunk is the mean. A one-head form of the softmax attention
+  over neighbours of graph attention networks (GAT, Velickovic et al. 2018).
+
+An agent with no neighbour of a kind gets 0 from all three. Sum is what the paper
+trains, but its scale grows with the number of neighbours: a policy trained where agents
+see ~3 others meets sums several times larger when 16 are in range, far outside what F_u
+was fitted on. Mean and attention give convex combinations of the messages (inside their
+convex hull, so in the tanh range [-1, 1] whatever the density), so they transfer to
+denser teams; mean treats all neighbours alike, attention can weight e.g. the nearest.
+The mean and attention trunks have the sum's parameters, attention adds ``F_ma_attention``
+and ``F_mo_attention``; sum's parameters and outputs are exactly the paper form's.
 
 **Actor-critic.** Two separate GNN trunks of the same shape (no shared parameters, so the
 value loss cannot disturb the policy features). Actor: the mean [N, 4] of a diagonal
@@ -39,6 +59,7 @@ from flax import struct
 from jcbf.common.arrays import masked_mean
 from jcbf.config import CBF_PARAM_NAMES, PolicyConfig
 from jcbf.model.env import EnvParams, EnvState
+from jcbf.model.graph import Edges
 from jcbf.policies.features import LocalGraph, local_graph
 
 NUM_CBF_PARAMS = len(CBF_PARAM_NAMES)
@@ -61,8 +82,45 @@ class MLP(nn.Module):
         return x
 
 
+def mean_aggregate(messages: jax.Array, edges: Edges, n: int) -> jax.Array:
+    """[N, H]: each receiver's mean of its real edges' messages [E, H] (already zero on
+    masked edges); 0 for a receiver without real edges."""
+    count = jax.ops.segment_sum(edges.mask.astype(messages.dtype), edges.receivers,
+                                num_segments=n)
+    total = jax.ops.segment_sum(messages, edges.receivers, num_segments=n)
+    return total / jnp.maximum(count, 1.0)[:, None]
+
+
+def attention_weights(logits: jax.Array, edges: Edges, n: int) -> jax.Array:
+    """[E]: softmax of logits [E] over each receiver's real edges; exactly 0 on masked
+    edges, so a receiver without real edges has all weights 0 (no 0/0, no NaN gradient)."""
+    mask = edges.mask
+    # Shift by the receiver's largest real logit, so exp never overflows. An empty
+    # segment's max is -inf; use 0 there (its edges are all masked anyway). The shift
+    # cancels in the softmax, so no gradient needs to flow through it.
+    top = jax.ops.segment_max(jnp.where(mask, logits, -jnp.inf), edges.receivers,
+                              num_segments=n)
+    top = jax.lax.stop_gradient(jnp.where(jnp.isfinite(top), top, 0.0))
+    # Double where: a masked edge's shifted logit may be large (its receiver's real logits
+    # are smaller), and exp(inf) in the unused branch would give 0 * inf = NaN gradients.
+    shifted = jnp.where(mask, logits - top[edges.receivers], 0.0)
+    w = jnp.where(mask, jnp.exp(shifted), 0.0)
+    total = jax.ops.segment_sum(w, edges.receivers, num_segments=n)
+    # total >= 1 for a receiver with a real edge (its top edge has exp(0) = 1).
+    return w / jnp.where(total > 0, total, 1.0)[edges.receivers]
+
+
+def attention_aggregate(messages: jax.Array, logits: jax.Array, edges: Edges,
+                        n: int) -> jax.Array:
+    """[N, H]: each receiver's attention-weighted sum of its real edges' messages [E, H],
+    weights :func:`attention_weights` of logits [E]; 0 for a receiver without real edges."""
+    w = attention_weights(logits, edges, n)
+    return jax.ops.segment_sum(w[:, None] * messages, edges.receivers, num_segments=n)
+
+
 class GNNTrunk(nn.Module):
-    """One round of message passing: [N, hidden] node embeddings from a LocalGraph."""
+    """One round of message passing: [N, hidden] node embeddings from a LocalGraph, with
+    the config's aggregation (module docstring)."""
 
     config: PolicyConfig
 
@@ -74,11 +132,17 @@ class GNNTrunk(nn.Module):
         def aggregate(mlp_name, features, edges):
             messages = MLP(c.hidden, c.layers, name=mlp_name)(features)
             messages = messages * edges.mask[:, None].astype(messages.dtype)
-            return jax.ops.segment_sum(messages, edges.receivers, num_segments=n)
+            if c.aggregation == "sum":
+                return jax.ops.segment_sum(messages, edges.receivers, num_segments=n)
+            if c.aggregation == "mean":
+                return mean_aggregate(messages, edges, n)
+            logits = nn.Dense(1, use_bias=False, kernel_init=nn.initializers.zeros,
+                              name=f"{mlp_name}_attention")(messages)[:, 0]
+            return attention_aggregate(messages, logits, edges, n)
 
-        sum_a = aggregate("F_ma", g.agent_features, g.agent_edges)
-        sum_o = aggregate("F_mo", g.obstacle_features, g.obstacle_edges)
-        return MLP(c.hidden, c.layers, name="F_u")(jnp.concatenate([sum_a, sum_o, g.ego], -1))
+        agg_a = aggregate("F_ma", g.agent_features, g.agent_edges)
+        agg_o = aggregate("F_mo", g.obstacle_features, g.obstacle_edges)
+        return MLP(c.hidden, c.layers, name="F_u")(jnp.concatenate([agg_a, agg_o, g.ego], -1))
 
 
 @struct.dataclass
@@ -145,8 +209,9 @@ def apply_graph(net_params, graph: LocalGraph,
 
 
 def apply(net_params, state: EnvState, env_params: EnvParams,
-          config: PolicyConfig = PolicyConfig(), sensed=None) -> PolicyOutput:
+          config: PolicyConfig = PolicyConfig(), sensed=None, tables=None) -> PolicyOutput:
     """Policy and values for every agent of ONE environment (pure; vmap for batches).
     sensed: each agent's view (:class:`jcbf.model.perception.Sensed`; None: the true
-    state)."""
-    return apply_graph(net_params, local_graph(state, env_params, config, sensed), config)
+    state); tables: a capped environment's step tables (:func:`local_graph`)."""
+    return apply_graph(net_params, local_graph(state, env_params, config, sensed, tables),
+                       config)
