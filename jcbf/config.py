@@ -31,6 +31,11 @@ CBF_PARAM_NAMES = ("zeta_a", "zeta_o", "eta_a", "eta_o")
 SOLVERS = ("osqp", "exact")
 # How an agent's CBF row treats a neighbouring agent (ControllerConfig.neighbour_model).
 NEIGHBOUR_MODELS = ("velocity", "reciprocal")
+# How the capped neighbour tables are searched (ControllerConfig.neighbour_backend; see
+# jcbf.model.neighbours): dense top_k over all pairs, or a cell list.
+NEIGHBOUR_BACKENDS = ("dense", "cells")
+# How the GNN aggregates its messages over an agent's neighbours (PolicyConfig).
+AGGREGATIONS = ("sum", "mean", "attention")
 # The collision penalty of training runs (TrainConfig); the paper's reward (and so
 # ControllerConfig's default) has none. Why: README, Training, "Reward shaping".
 TRAIN_COLLISION_PENALTY = 5.0
@@ -82,8 +87,30 @@ class ControllerConfig:
     # 2 (p_i - p_j)^T u_i >= -zeta_a h^eta_a / 2 (the switchable remedy of README, Safety).
     neighbour_model: str = "velocity"
     solver: SolverConfig = dataclasses.field(default_factory=SolverConfig)
+    # The capped QP (issue 14): each agent's QP keeps rows for its K_a agent and K_o
+    # obstacle neighbours of smallest clearance only, R = 1 + K_a + K_o + 4 rows, from one
+    # neighbour table per step (jcbf.model.neighbours) that the policy shares. None (the
+    # default, DESIGN 1): a row for every neighbour within sigma (N + M masked rows).
+    # Capping is an approximation; every solve is certified against the dropped rows.
+    qp_agent_rows: int | None = None
+    qp_obstacle_rows: int | None = None
+    # The table search (NEIGHBOUR_BACKENDS) and, for "cells", agents (obstacles) per cell;
+    # None = max(8, 2 K).
+    neighbour_backend: str = "dense"
+    cell_capacity: int | None = None
 
     def __post_init__(self):
+        if (self.qp_agent_rows is None) != (self.qp_obstacle_rows is None):
+            raise InputError.for_field(
+                "qp_agent_rows", "and qp_obstacle_rows must both be None (all rows) or both "
+                f"integers >= 1, got {self.qp_agent_rows!r} and {self.qp_obstacle_rows!r}")
+        for name in ("qp_agent_rows", "qp_obstacle_rows", "cell_capacity"):
+            if getattr(self, name) is not None:
+                check_int(name, getattr(self, name), 1)
+        if self.neighbour_backend not in NEIGHBOUR_BACKENDS:
+            raise InputError.for_field(
+                "neighbour_backend",
+                f"must be one of {NEIGHBOUR_BACKENDS}, got {self.neighbour_backend!r}")
         for name in ("dt", "u_max", "sigma", "xi", "eps", "goal_tol"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -179,8 +206,15 @@ class PolicyConfig:
     max_agent_neighbours: int | None = None
     max_obstacle_neighbours: int | None = None
     init_log_std: float = -0.5
+    # How messages are pooled over an agent's neighbours (AGGREGATIONS): "sum" (the
+    # paper's), "mean" (over the real neighbours; density invariant) or "attention"
+    # (softmax-weighted over the real neighbours; see jcbf.policies.gnn).
+    aggregation: str = "sum"
 
     def __post_init__(self):
+        if self.aggregation not in AGGREGATIONS:
+            raise InputError.for_field(
+                "aggregation", f"must be one of {AGGREGATIONS}, got {self.aggregation!r}")
         _positive_int("hidden", self.hidden)
         _positive_int("layers", self.layers)
         if not isinstance(self.ego_features, bool):

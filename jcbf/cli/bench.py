@@ -7,6 +7,8 @@
     python -m jcbf.bench env|train|reference|all [--json PATH] [--quick] [...]
     python -m jcbf.bench gates [--update-baseline] [--baseline PATH] [--json PATH]
     python -m jcbf.bench robot [--neighbours 4,16,64] [--calls 2000] [--json PATH]
+    python -m jcbf.bench scale [--agents 16,64,256,1024,4096] [--batches 256x16,...]
+                               [--steps 50] [--episode-agents 1024] [--json PATH]
 
 Throughput is in **agent-steps/s** throughout (one agent's QP and step = one agent-step),
 timed after a warm-up call with ``block_until_ready``, best of a few repeats; compile time
@@ -22,6 +24,7 @@ obstacles) unless ``--scenario`` says otherwise.
 * ``all`` (``make bench``): everything above; ``ratios`` in the JSON holds
   rollout_vs_reference, train_vs_reference and exact_vs_osqp;
 * ``robot``: one robot's command call by call, p50/p99 latency (:mod:`jcbf.bench.robot`);
+* ``scale``: large teams with capped QPs, O(N K) (:mod:`jcbf.bench.scale`);
 * ``gates``: the figures ``tests/test_perf_gates.py`` compares with
   ``tests/data/perf_baseline.json`` (:mod:`jcbf.bench.gates`); ``--update-baseline``
   rewrites the file.
@@ -55,6 +58,9 @@ from jcbf.bench.robot import CALLS as ROBOT_CALLS
 from jcbf.bench.robot import NEIGHBOURS as ROBOT_NEIGHBOURS
 from jcbf.bench.robot import bench_robot, robot_table
 from jcbf.bench.rollouts import bench_env, check_env_inputs
+from jcbf.bench.scale import BATCHES as SCALE_BATCHES
+from jcbf.bench.scale import SIZES as SCALE_SIZES
+from jcbf.bench.scale import bench_scale, scale_table
 from jcbf.bench.timing import machine_info, progress
 from jcbf.bench.train import bench_train, check_train_inputs
 from jcbf.cli.common import Parser, cli_main
@@ -142,6 +148,45 @@ def run_robot(args: argparse.Namespace) -> int:
     report = bench_robot(_int_list(neighbours, "neighbours"), calls, args.seed)
     report["machine"] = machine_info()
     print(robot_table(report))
+    _write_report(args.json, report)
+    return 0
+
+
+def add_scale_arguments(parser: argparse.ArgumentParser) -> None:
+    _add_json(parser)
+    parser.add_argument("--agents", default=",".join(map(str, SCALE_SIZES)),
+                        help="team sizes N of the E = 1 rows (default: %(default)s)")
+    parser.add_argument("--batches", default=",".join(f"{e}x{n}" for e, n in SCALE_BATCHES),
+                        help="E x N rows at constant N E (default: %(default)s)")
+    parser.add_argument("--steps", type=int, default=50, help="steps per timed scan")
+    parser.add_argument("--episode-agents", type=int, default=1024,
+                        help="agents of the timed fixed-CBF episode (0: none)")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes (tests)")
+
+
+def _batch_list(text: str) -> tuple[tuple[int, int], ...]:
+    try:
+        pairs = tuple(tuple(int(v) for v in item.split("x")) for item in text.split(",")
+                      if item.strip())
+        if not pairs or any(len(p) != 2 or min(p) < 1 for p in pairs):
+            raise ValueError
+    except ValueError:
+        raise InputError.for_field(
+            "batches", f"must be comma-separated ExN pairs of positive integers, got "
+            f"'{text}'") from None
+    return pairs
+
+
+def run_scale(args: argparse.Namespace) -> int:
+    _check_json(args.json)
+    if args.quick:
+        report = bench_scale((16, 32), ((2, 16),), steps=3, episode_agents=32,
+                             episode_steps=5, repeats=1)
+    else:
+        report = bench_scale(_int_list(args.agents, "agents"), _batch_list(args.batches),
+                             steps=args.steps, episode_agents=args.episode_agents)
+    report["machine"] = machine_info()
+    print(scale_table(report))
     _write_report(args.json, report)
     return 0
 
@@ -389,6 +434,9 @@ SUBCOMMANDS: dict[str, tuple[str, Callable, Callable]] = {
     "robot": ("one robot's command, call by call: p50/p99 latency of RobotController.act, "
               "its jitted core and the exported artifact, for 4, 16 and 64 neighbours",
               add_robot_arguments, run_robot),
+    "scale": ("large teams: fixed-CBF and policy steps at N = 16 ... 4,096 with capped QPs "
+              "(agent-steps/s, flops, temporaries, compile), E x N at constant N E, and one "
+              "1,024-agent episode", add_scale_arguments, run_scale),
     "gates": ("the CI speed gates: cost-analysis figures vs tests/data/perf_baseline.json, "
               "compile counts; --update-baseline rewrites the baseline",
               add_gates_arguments, run_gates),

@@ -14,16 +14,29 @@ from flax import struct
 from jcbf.common.arrays import safe_norm
 from jcbf.model import graph, perception, qp
 from jcbf.model.cbf import agent_qp
+from jcbf.model.neighbours import dropped
+from jcbf.model.tables import StepTables, gatherable_obstacles, index_order, step_tables
+
+# A dropped row counts as violated at u* when it is off by more than this fraction of
+# u_max * sqrt(2) after normalising its normal (the exact solver's own feasibility
+# tolerance is ~1e-6 of it in float32, so a flagged row is a real violation).
+CERTIFICATE_TOLERANCE = 1e-5
 
 
 @struct.dataclass
 class Controls:
     """Controls for all agents: u [N, 2] (m/s), status [N] int32 (jcbf.model.qp codes),
-    delta [N] (CLF slack). ``status`` is SOLVED for reached and padding agents."""
+    delta [N] (CLF slack). ``status`` is SOLVED for reached and padding agents.
+    With capped QPs (:mod:`jcbf.model.tables`): truncated [N] bool, the agent had more
+    neighbours than rows; uncertified [N] bool, a row the cap dropped is violated at the
+    agent's u* (its control is still applied: the flag is a report). Both are False
+    without a cap."""
 
     u: jax.Array
     status: jax.Array
     delta: jax.Array
+    truncated: jax.Array
+    uncertified: jax.Array
 
     @property
     def feasible(self) -> jax.Array:
@@ -31,12 +44,21 @@ class Controls:
 
 
 def agent_problems(state, cbf_params: jax.Array, params,
-                   sensed: perception.Sensed | None = None) -> qp.CLFCBFQP:
+                   sensed: perception.Sensed | None = None,
+                   tables: StepTables | None = None) -> qp.CLFCBFQP:
     """The N agents' QPs (a batched CLFCBFQP with leading axis N) at `state`.
 
     cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent. sensed: what each agent
-    senses (:mod:`jcbf.model.perception`); None reads the true state.
+    senses (:mod:`jcbf.model.perception`); None reads the true state. With capped
+    params (``params.tables``), the rows come from `tables` (computed here when None).
     """
+    if params.tables is not None:
+        if sensed is not None:
+            raise ValueError("capped QP rows (ControllerConfig.qp_agent_rows) read the true "
+                             "state; a perception model is not supported with them")
+        if tables is None:
+            tables = step_tables(state, params)
+        return _capped_problems(state, cbf_params, params, tables)
     if sensed is not None:
         return _sensed_problems(state, cbf_params, params, sensed)
     p = state.positions
@@ -53,6 +75,49 @@ def agent_problems(state, cbf_params: jax.Array, params,
     )
     return jax.vmap(build)(p, state.goals, params.agent_radii, agent_nbr, obstacle_nbr,
                            cbf_params)
+
+
+def _capped_problems(state, cbf_params, params, tables: StepTables) -> qp.CLFCBFQP:
+    """agent_problems from the tables: K_a agent rows then K_o obstacle rows per agent,
+    the real ones in increasing index order (so with K_a >= N - 1 and K_o >= M the QP has
+    the all-rows QP's real rows in the same order, and only fewer masked ones)."""
+    p, v = state.positions, state.velocities
+    obstacles, obstacle_radii = gatherable_obstacles(state.obstacles, params.obstacle_radii)
+    agent_idx, agent_ok = index_order(tables.agents)
+    obstacle_idx, obstacle_ok = index_order(tables.obstacles)
+    build = lambda p_i, d_i, r_i, ia, oka, io, oko, theta: agent_qp(
+        p_i, d_i, r_i, p[ia], v[ia], params.agent_radii[ia], oka, obstacles[io],
+        obstacle_radii[io], oko, theta, eps=params.eps, u_max=params.u_max,
+        xi=params.xi, velocity_weight=params.neighbour_velocity_weight,
+        barrier_share=params.agent_barrier_share,
+    )
+    return jax.vmap(build)(p, state.goals, params.agent_radii, agent_idx, agent_ok,
+                           obstacle_idx, obstacle_ok, cbf_params)
+
+
+def dropped_row_violations(state, cbf_params: jax.Array, params, tables: StepTables,
+                           u: jax.Array) -> jax.Array:
+    """[N] bool: agent i's control u_i [2] violates a CBF row of a neighbour within sigma
+    that its capped table dropped. The rows are :func:`jcbf.model.cbf.agent_qp`'s, built
+    for every candidate the search saw (O(N C)); u [N, 2] (m/s)."""
+    p, v = state.positions, state.velocities
+    obstacles, obstacle_radii = gatherable_obstacles(state.obstacles, params.obstacle_radii)
+    ca, co = tables.agent_candidates, tables.obstacle_candidates
+    drop_a = dropped(tables.agents, ca)
+    drop_o = dropped(tables.obstacles, co)
+    rho = params.u_max * jnp.sqrt(2.0)
+
+    def violated(p_i, d_i, r_i, ia, da, io, do, theta, u_i):
+        rows = agent_qp(p_i, d_i, r_i, p[ia], v[ia], params.agent_radii[ia], da,
+                        obstacles[io], obstacle_radii[io], do, theta,
+                        eps=params.eps, u_max=params.u_max, xi=params.xi,
+                        velocity_weight=params.neighbour_velocity_weight,
+                        barrier_share=params.agent_barrier_share)
+        excess = (rows.cbf_g @ u_i - rows.cbf_h) / jnp.maximum(safe_norm(rows.cbf_g), 1e-12)
+        return jnp.any(rows.cbf_mask & (excess > CERTIFICATE_TOLERANCE * rho))
+
+    return jax.vmap(violated)(p, state.goals, params.agent_radii, ca.idx, drop_a, co.idx,
+                              drop_o, cbf_params, u)
 
 
 def _sensed_problems(state, cbf_params, params, sensed: perception.Sensed) -> qp.CLFCBFQP:
@@ -84,15 +149,28 @@ def _sensed_problems(state, cbf_params, params, sensed: perception.Sensed) -> qp
 
 
 def clf_cbf_controls(state, cbf_params: jax.Array, params,
-                     sensed: perception.Sensed | None = None) -> Controls:
+                     sensed: perception.Sensed | None = None,
+                     tables: StepTables | None = None) -> Controls:
     """Solve every agent's CLF-CBF QP and return the controls to apply.
 
     state: jcbf.model.env.EnvState; cbf_params: [N, 4]; params: jcbf.model.env.EnvParams;
-    sensed: each agent's view (None: the true state).
+    sensed: each agent's view (None: the true state); tables: this step's
+    :class:`~jcbf.model.tables.StepTables` for capped params (None: computed here).
+    With a cap, every moving agent's u* is certified against the rows it dropped.
     """
-    problems = agent_problems(state, cbf_params, params, sensed)
+    if params.tables is not None and tables is None:
+        tables = step_tables(state, params)
+    problems = agent_problems(state, cbf_params, params, sensed, tables)
     sol = jax.vmap(lambda prob: qp.solve(prob, params.solver))(problems)
-    return _applied(sol, state.reached | ~params.agent_mask)
+    idle = state.reached | ~params.agent_mask
+    controls = _applied(sol, idle)
+    if tables is None:
+        return controls
+    moving = ~idle & (sol.status == qp.SOLVED)
+    uncertified = moving & dropped_row_violations(state, cbf_params, params, tables,
+                                                  controls.u)
+    return controls.replace(truncated=tables.truncated & params.agent_mask,
+                            uncertified=uncertified)
 
 
 def first_agent_controls(state, cbf_params: jax.Array, params) -> Controls:
@@ -114,4 +192,5 @@ def _applied(sol, idle: jax.Array) -> Controls:
     moving = ~idle & (sol.status == qp.SOLVED)
     u = jnp.where(moving[:, None], sol.u, 0.0)
     delta = jnp.where(moving, sol.delta, 0.0)
-    return Controls(u=u, status=status, delta=delta)
+    no = jnp.zeros(idle.shape, bool)
+    return Controls(u=u, status=status, delta=delta, truncated=no, uncertified=no)

@@ -24,6 +24,7 @@ from jcbf.common.arrays import safe_norm
 from jcbf.config import ControllerConfig, SolverConfig
 from jcbf.model.controller import clf_cbf_controls
 from jcbf.model.graph import pairwise_offsets
+from jcbf.model.tables import StepTables, TableSpec, pair_clearances, step_tables, table_spec
 from jcbf.scenarios import Scenario
 
 # Perturbed layouts are drawn this many times at once; the first draw without overlaps
@@ -39,7 +40,9 @@ class EnvParams:
     agent_mask [N], obstacle_mask [M] bool (False = padding); the scalars of
     ControllerConfig; perturbation half-widths (m); max_steps (int32); the neighbour model
     as the weights (neighbour_velocity_weight, agent_barrier_share): (1, 1) "velocity",
-    (0, 1/2) "reciprocal".
+    (0, 1/2) "reciprocal". Static: the sizes, the solver, ``tables`` (the capped QP's
+    :class:`~jcbf.model.tables.TableSpec`, None = all rows) and ``perturbed`` (False when
+    the scenario has no perturbation, so that reset skips its O(N^2) overlap draws).
     """
 
     starts: jax.Array
@@ -66,6 +69,8 @@ class EnvParams:
     num_agents: int = struct.field(pytree_node=False, default=0)
     num_obstacles: int = struct.field(pytree_node=False, default=0)
     solver: SolverConfig = struct.field(pytree_node=False, default=SolverConfig())
+    tables: TableSpec | None = struct.field(pytree_node=False, default=None)
+    perturbed: bool = struct.field(pytree_node=False, default=True)
 
 
 @struct.dataclass
@@ -99,6 +104,10 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
     far = 1e3 * (1 + np.arange(max(n_pad - n, 0) + max(m_pad - m, 0)))[:, None] * [1.0, 0.0]
     far_agents, far_obstacles = far[: n_pad - n], far[n_pad - n:] + [0.0, 1e3]
     f32 = lambda x: jnp.asarray(x, jnp.float32)
+    reach = (float(np.max(scenario.perturb)) + float(np.max(scenario.obstacle_perturb))
+             + float(np.max(scenario.shift)))
+    spec = table_spec(config, scenario.starts, scenario.goals, scenario.obstacles,
+                      scenario.obstacle_radii, reach, n_pad, m_pad)
     return EnvParams(
         starts=f32(np.concatenate([scenario.starts, far_agents]).reshape(n_pad, 2)),
         goals=f32(np.concatenate([scenario.goals, far_agents]).reshape(n_pad, 2)),
@@ -118,7 +127,8 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
         # The neighbour model as two weights of the agent rows (see jcbf.model.cbf.agent_qp).
         neighbour_velocity_weight=f32(1.0 if config.neighbour_model == "velocity" else 0.0),
         agent_barrier_share=f32(1.0 if config.neighbour_model == "velocity" else 0.5),
-        num_agents=n_pad, num_obstacles=m_pad, solver=config.solver,
+        num_agents=n_pad, num_obstacles=m_pad, solver=config.solver, tables=spec,
+        perturbed=reach > 0.0,
     )
 
 
@@ -141,6 +151,8 @@ def _layout_is_clear(starts, goals, obstacles, params: EnvParams) -> jax.Array:
 def reset(key: jax.Array, params: EnvParams) -> EnvState:
     """Initial state: the base layout plus its seeded perturbation (no overlaps)."""
     n, m = params.num_agents, params.num_obstacles
+    if not params.perturbed:  # the base layout is the only one (validated when built)
+        return _initial_state(params.starts, params.goals, params.obstacles, params)
     k_shift, k_start, k_goal, k_obs = jax.random.split(key, 4)
     c = NUM_LAYOUT_DRAWS
     uniform = lambda k, shape, half: half * jax.random.uniform(k, shape, minval=-1.0, maxval=1.0)
@@ -159,6 +171,10 @@ def reset(key: jax.Array, params: EnvParams) -> EnvState:
     starts = pick(starts, params.starts)
     goals = pick(goals, params.goals)
     obstacles = pick(obstacles, params.obstacles)
+    return _initial_state(starts, goals, obstacles, params)
+
+
+def _initial_state(starts, goals, obstacles, params: EnvParams) -> EnvState:
     reached = _reached(starts, goals, params)
     return EnvState(
         positions=starts, velocities=jnp.zeros_like(starts), goals=goals, starts=starts,
@@ -173,8 +189,15 @@ def _reached(positions, goals, params: EnvParams) -> jax.Array:
     return close | ~params.agent_mask
 
 
-def in_collision(positions, obstacles, params: EnvParams) -> jax.Array:
-    """[N] bool: agent i overlaps another real agent or a real obstacle (padding never)."""
+def in_collision(positions, obstacles, params: EnvParams,
+                 tables: StepTables | None = None) -> jax.Array:
+    """[N] bool: agent i overlaps another real agent or a real obstacle (padding never).
+    With `tables` (this step's, from the positions before the step) only their entries
+    are checked, O(N K); :func:`jcbf.model.tables.collision_check_complete` says where
+    that is exact."""
+    if tables is not None:
+        c_a, c_o = pair_clearances(positions, obstacles, params, tables)
+        return (jnp.any(c_a < 0.0, axis=1) | jnp.any(c_o < 0.0, axis=1)) & params.agent_mask
     n = positions.shape[0]
     r, ro = params.agent_radii, params.obstacle_radii
     am, om = params.agent_mask, params.obstacle_mask
@@ -202,20 +225,26 @@ def agent_reward(state: EnvState, u: jax.Array, feasible: jax.Array, collided: j
                      - params.collision_penalty * collided, 0.0)
 
 
-def step(state: EnvState, cbf_params: jax.Array, params: EnvParams, sensed=None):
+def step(state: EnvState, cbf_params: jax.Array, params: EnvParams, sensed=None,
+         tables: StepTables | None = None):
     """One control step for all agents.
 
     cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent. sensed: what each agent
     senses (:class:`jcbf.model.perception.Sensed`), which its QP uses; None, the true
-    state. Dynamics, collisions and rewards always use the true state.
+    state. Dynamics, collisions and rewards always use the true state. tables: this
+    step's neighbour tables when params are capped (None: computed here, once).
     Returns (state, reward [N], done [], info) with info = {"controls" [N, 2],
     "status" [N] int32, "feasible" [N] bool, "delta" [N], "collided" [N] bool (after
-    the step)}. Team reward is reward.sum().
+    the step), "truncated" [N] bool, "uncertified" [N] bool (capped QPs, see
+    :class:`jcbf.model.controller.Controls`; False otherwise)}. Team reward is
+    reward.sum().
     """
-    controls = clf_cbf_controls(state, cbf_params, params, sensed)
+    if params.tables is not None and tables is None:
+        tables = step_tables(state, params)
+    controls = clf_cbf_controls(state, cbf_params, params, sensed, tables)
     u = controls.u
     positions = state.positions + params.dt * u  # paper eq. (linearsystemdynamics)
-    collided = in_collision(positions, state.obstacles, params)
+    collided = in_collision(positions, state.obstacles, params, tables)
     reward = agent_reward(state, u, controls.feasible, collided, params)
 
     reached = state.reached | _reached(positions, state.goals, params)
@@ -224,5 +253,6 @@ def step(state: EnvState, cbf_params: jax.Array, params: EnvParams, sensed=None)
     new_state = state.replace(positions=positions, velocities=u, reached=reached, t=t,
                               done=done)
     info = {"controls": u, "status": controls.status, "feasible": controls.feasible,
-            "delta": controls.delta, "collided": collided}
+            "delta": controls.delta, "collided": collided, "truncated": controls.truncated,
+            "uncertified": controls.uncertified}
     return new_state, reward, done, info

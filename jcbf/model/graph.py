@@ -136,3 +136,12 @@ def sensed_obstacle_edges(positions, agent_mask, seen_obstacles, obstacle_radii,
     if max_neighbours is None:
         return _all_pairs(neighbours)
     return _nearest(neighbours, surface, max_neighbours)
+
+
+def table_edges(table) -> Edges:
+    """The edges of a :class:`jcbf.model.neighbours.NeighbourTable` [N, K]: sender
+    ``idx[i, k]`` -> receiver i for every slot, e = i * K + k, masked by ``valid``."""
+    n, k = table.idx.shape
+    return Edges(senders=table.idx.reshape(-1).astype(jnp.int32),
+                 receivers=jnp.repeat(jnp.arange(n, dtype=jnp.int32), k),
+                 mask=table.valid.reshape(-1))

@@ -107,6 +107,31 @@ class NeighbourTable:
         return int(self.idx.shape[-1])
 
 
+@struct.dataclass
+class Candidates:
+    """Everything a search looked at, for each agent: idx [N, C] int32 (a safe gather
+    index everywhere) and within [N, C] bool (a real neighbour within sigma). The dense
+    backend looks at all C = N agents (M obstacles), the cell list at C = 9 * capacity.
+    Every neighbour the search saw is one ``within`` entry, exactly once."""
+
+    idx: jax.Array
+    within: jax.Array
+
+
+def _all_candidates(neighbour: jax.Array) -> Candidates:
+    """The dense backend's candidates: every column of the [N, Q] neighbour mask."""
+    n, q = neighbour.shape
+    return Candidates(idx=jnp.broadcast_to(jnp.arange(q, dtype=jnp.int32), (n, q)),
+                      within=neighbour)
+
+
+def dropped(table: NeighbourTable, candidates: Candidates) -> jax.Array:
+    """[N, C] bool: the candidates within sigma that are not in the table (count > K)."""
+    kept = jnp.any((candidates.idx[:, :, None] == table.idx[:, None, :])
+                   & table.valid[:, None, :], axis=-1)
+    return candidates.within & ~kept
+
+
 # --- argument checks (host side, static) -------------------------------------------------
 
 
@@ -320,7 +345,17 @@ def _cell_candidates(query, query_mask, items, item_mask, width, grid, capacity)
 def agent_table(positions, radii, mask, sigma, k: int, backend: str = "dense",
                 cell_capacity: int | None = None, arena=None,
                 cell_size: float | None = None) -> NeighbourTable:
-    """Each agent's K agent neighbours of smallest clearance.
+    """Each agent's K agent neighbours of smallest clearance (:func:`agent_search`'s
+    table)."""
+    return agent_search(positions, radii, mask, sigma, k, backend, cell_capacity, arena,
+                        cell_size)[0]
+
+
+def agent_search(positions, radii, mask, sigma, k: int, backend: str = "dense",
+                 cell_capacity: int | None = None, arena=None,
+                 cell_size: float | None = None) -> tuple[NeighbourTable, Candidates]:
+    """Each agent's K agent neighbours of smallest clearance, and every candidate the
+    search looked at (the dropped-row certificate of jcbf.model.controller reads them).
 
     positions [N, 2] (m); radii [N] (m); mask [N] bool (False = padding); sigma [] (m,
     may be traced). Static: k >= 1 (the table's width, even when K > N - 1); backend
@@ -341,7 +376,7 @@ def agent_table(positions, radii, mask, sigma, k: int, backend: str = "dense",
         clearance = dist - (radii[:, None] + radii[None, :])
         neighbour = ((dist <= sigma) & mask[:, None] & mask[None, :]
                      & ~jnp.eye(n, dtype=bool))
-        return _dense(neighbour, clearance, k, self_idx)
+        return _dense(neighbour, clearance, k, self_idx), _all_candidates(neighbour)
 
     capacity = _capacity(cell_capacity, k)
     size = _cell_size(cell_size, _static_float(sigma), "sigma")
@@ -352,13 +387,23 @@ def agent_table(positions, radii, mask, sigma, k: int, backend: str = "dense",
     dist = safe_norm(positions[:, None, :] - positions[safe])
     clearance = dist - (radii[:, None] + radii[safe])
     ok = (cand >= 0) & (cand != self_idx[:, None]) & (dist <= sigma)
-    return _ranked(cand, ok, clearance, k, self_idx, overflow)
+    return (_ranked(cand, ok, clearance, k, self_idx, overflow),
+            Candidates(idx=safe, within=ok))
 
 
 def obstacle_table(positions, radii, mask, obstacles, obstacle_radii, obstacle_mask, sigma,
                    k: int, backend: str = "dense", cell_capacity: int | None = None,
                    arena=None, cell_size: float | None = None) -> NeighbourTable:
-    """Each agent's K obstacles of smallest clearance.
+    """Each agent's K obstacles of smallest clearance (:func:`obstacle_search`'s table)."""
+    return obstacle_search(positions, radii, mask, obstacles, obstacle_radii, obstacle_mask,
+                           sigma, k, backend, cell_capacity, arena, cell_size)[0]
+
+
+def obstacle_search(positions, radii, mask, obstacles, obstacle_radii, obstacle_mask, sigma,
+                    k: int, backend: str = "dense", cell_capacity: int | None = None,
+                    arena=None, cell_size: float | None = None
+                    ) -> tuple[NeighbourTable, Candidates]:
+    """Each agent's K obstacles of smallest clearance, and every candidate looked at.
 
     positions [N, 2], radii [N], mask [N] (the agents); obstacles [M, 2] (m),
     obstacle_radii [M] (m), obstacle_mask [M] bool; sigma [] (m). Static arguments as in
@@ -381,7 +426,7 @@ def obstacle_table(positions, radii, mask, obstacles, obstacle_radii, obstacle_m
                    - obstacle_radii[None, :])
         clearance = surface - radii[:, None]
         neighbour = (surface <= sigma) & mask[:, None] & obstacle_mask[None, :]
-        return _dense(neighbour, clearance, k, fill)
+        return _dense(neighbour, clearance, k, fill), _all_candidates(neighbour)
 
     capacity = _capacity(cell_capacity, k)
     host_radii, host_mask = _host_array(obstacle_radii), _host_array(obstacle_mask)
@@ -403,4 +448,4 @@ def obstacle_table(positions, radii, mask, obstacles, obstacle_radii, obstacle_m
         surface = (safe_norm(positions[:, None, :] - obstacles[safe]) - obstacle_radii[safe])
     clearance = surface - radii[:, None]
     ok = (cand >= 0) & (surface <= sigma)
-    return _ranked(cand, ok, clearance, k, fill, overflow)
+    return _ranked(cand, ok, clearance, k, fill, overflow), Candidates(idx=safe, within=ok)

@@ -31,6 +31,7 @@ from jcbf.config import PolicyConfig
 from jcbf.model import graph
 from jcbf.model.env import EnvParams, EnvState
 from jcbf.model.perception import Sensed
+from jcbf.model.tables import gatherable_obstacles
 
 
 @struct.dataclass
@@ -52,20 +53,33 @@ class LocalGraph:
 
 
 def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig,
-                sensed: Sensed | None = None) -> LocalGraph:
+                sensed: Sensed | None = None, tables=None) -> LocalGraph:
     """The local graph of every agent: relative features on edges within sigma.
 
     sensed: what each agent senses (:mod:`jcbf.model.perception`): its edges and
     features come from its own view; None reads the true state. Ego features are the
-    agent's own state, always exact.
+    agent's own state, always exact. tables: this step's
+    :class:`jcbf.model.tables.StepTables` of a capped environment; the edges are then
+    the tables' (N K_a and N K_o of them, the QP's neighbours), not recomputed, and
+    ``config.max_*_neighbours`` play no part.
     """
+    if tables is not None and sensed is not None:
+        raise ValueError("local_graph: tables (capped QP rows) read the true state; a "
+                         "perception model is not supported with them")
     p, v = state.positions, state.velocities
     r, ro = params.agent_radii, params.obstacle_radii
     mask = params.agent_mask
     length = 1.0 / params.sigma
     speed = 1.0 / params.u_max
 
-    if sensed is None:
+    if tables is not None:
+        ea = graph.table_edges(tables.agents)
+        eo = graph.table_edges(tables.obstacles)
+        obstacles, ro = gatherable_obstacles(state.obstacles, ro)  # M = 0: a dummy
+        seen_p = lambda i, j: p[j]
+        seen_v = lambda i, j: v[j]
+        seen_o = lambda i, m: obstacles[m]
+    elif sensed is None:
         ea = graph.agent_edges(p, mask, params.sigma, config.max_agent_neighbours)
         eo = graph.obstacle_edges(p, mask, state.obstacles, ro, params.obstacle_mask,
                                   params.sigma, config.max_obstacle_neighbours)

@@ -19,8 +19,8 @@ class FixedCBF:
 
     cbf_params: jax.Array
 
-    def __call__(self, key, state, sensed=None):
-        del key, sensed  # a fixed CBF reads nothing of what the agents sense
+    def __call__(self, key, state, sensed=None, tables=None):
+        del key, sensed, tables  # a fixed CBF reads nothing of what the agents sense
         return jnp.broadcast_to(self.cbf_params, (state.positions.shape[0], 4))
 
 
@@ -50,8 +50,8 @@ class RandomCBF:
     key: jax.Array
     period: int = struct.field(pytree_node=False, default=RANDOM_CBF_PERIOD)
 
-    def __call__(self, key, state, sensed=None):
-        del key, sensed  # drawn from its own key and the step only
+    def __call__(self, key, state, sensed=None, tables=None):
+        del key, sensed, tables  # drawn from its own key and the step only
         n = state.positions.shape[0]
         draw_key = jax.random.fold_in(self.key, state.t // self.period)
         low = jnp.asarray(RANDOM_CBF_LOW, jnp.float32)

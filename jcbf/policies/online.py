@@ -28,9 +28,10 @@ class OnlineCBF:
     config: PolicyConfig = struct.field(pytree_node=False, default=PolicyConfig())
     deterministic: bool = struct.field(pytree_node=False, default=True)
 
-    def __call__(self, key: jax.Array, state: EnvState, sensed=None) -> jax.Array:
-        """theta [N, 4]; sensed: each agent's view (None: the true state)."""
-        out = apply(self.net_params, state, self.env_params, self.config, sensed)
+    def __call__(self, key: jax.Array, state: EnvState, sensed=None, tables=None) -> jax.Array:
+        """theta [N, 4]; sensed: each agent's view (None: the true state); tables: the
+        step's neighbour tables of a capped environment (its edges; None: its own)."""
+        out = apply(self.net_params, state, self.env_params, self.config, sensed, tables)
         z = out.mean if self.deterministic else sample(key, out.mean, out.log_std)
         return to_cbf_params(z)
 

@@ -18,6 +18,7 @@ from flax import struct
 
 from jcbf.model import env, qp
 from jcbf.model import perception as perception_model
+from jcbf.model.tables import step_tables
 from jcbf.rollout import metrics
 
 # A policy is a pytree callable (key, state[, sensed]) -> cbf_params [N, 4].
@@ -74,14 +75,17 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
     def body(carry, keys):
         state, history = carry
         step_key, sense_key = keys
+        # A capped environment's tables, once per step, for the policy and the step.
+        tables = None if params.tables is None else step_tables(state, params)
         if perception is None:
             sensed = None
-            theta = policy(step_key, state)
+            theta = (policy(step_key, state) if tables is None
+                     else policy(step_key, state, tables=tables))
         else:
             sensed = perception_model.perceive(sense_key, history, state.obstacles,
                                                perception)
             theta = policy(step_key, state, sensed)
-        next_state, reward, _, info = env.step(state, theta, params, sensed)
+        next_state, reward, _, info = env.step(state, theta, params, sensed, tables)
         # Finished episodes stand still: the scan has a static length.
         frozen = state.done
         next_state = jax.tree.map(lambda old, new: jnp.where(frozen, old, new), state,

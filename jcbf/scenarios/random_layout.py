@@ -304,7 +304,8 @@ def random_scenario(num_agents: Any, num_obstacles: Any, seed: Any, *,
     are not perturbed. max_steps: default ``max(500, ceil(125 * side))``, or
     ``max(500, ceil(125 * goal_distance))`` with goal_distance (trips no longer grow with
     the side). Deterministic in all of these. Raises InputError naming the field when an
-    argument is bad or the disks do not fit (after a bounded number of draws). The result is valid by construction (read-only float64 arrays, as
+    argument is bad or the disks do not fit (after a bounded number of draws). The
+    result is valid by construction (read-only float64 arrays, as
     :func:`~jcbf.scenarios.validate_scenario` returns them, which accepts it); it is not
     passed through that check here, whose overlap tests are O(N^2) (about 6 s at 4,096
     agents on a 2-core CPU).

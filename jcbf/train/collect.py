@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from jcbf import policies as policy
 from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env
+from jcbf.model.tables import step_tables
 from jcbf.rollout.metrics import spl_per_agent
 from jcbf.train.state import EpisodeStats, RunnerState, Transition, zero_stats
 
@@ -29,20 +30,26 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     the return is bootstrapped from that value, otherwise it is cut there.
     Returns (runner, Transition [T, E], episode summaries [T, E] dict).
     """
-    graphs = jax.vmap(policy.local_graph, in_axes=(0, None, None))
+    capped = env_params.tables is not None
+    # A capped environment's tables, once per state, shared by the policy and the step.
+    tables_of = jax.vmap(step_tables, in_axes=(0, None))
+    graph_of = jax.vmap(policy.local_graph, in_axes=(0, None, None, None, 0))
+    graphs = lambda s, p, c: graph_of(s, p, c, None, tables_of(s, p) if capped else None)
     apply = jax.vmap(policy.apply_graph, in_axes=(None, 0, None))
-    step = jax.vmap(env.step, in_axes=(0, 0, None))
+    step = jax.vmap(env.step, in_axes=(0, 0, None, None, 0))
     reset = jax.vmap(env.reset, in_axes=(0, None))
     agent_mask = env_params.agent_mask
 
     def one_step(carry, _):
         state, stats, key = carry
         key, key_action, key_reset = jax.random.split(key, 3)
-        graph = graphs(state, env_params, policy_config)
+        tables = tables_of(state, env_params) if capped else None
+        graph = graph_of(state, env_params, policy_config, None, tables)
         out = apply(runner.net_params, graph, policy_config)
         z = policy.sample(key_action, out.mean, out.log_std)
         log_prob = policy.log_prob_raw(z, out.mean, out.log_std)
-        next_state, reward, done, info = step(state, policy.to_cbf_params(z), env_params)
+        next_state, reward, done, info = step(state, policy.to_cbf_params(z), env_params,
+                                              None, tables)
 
         active = ~state.reached & agent_mask
         end = next_state.reached | done[:, None]
