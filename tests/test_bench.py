@@ -125,3 +125,21 @@ def test_latency_percentiles_by_hand():
     # numpy's linear interpolation: the 99th percentile of 100 values lies between
     # the 99th (2 ms) and 100th (10 ms) sorted values, 0.01 of the way.
     assert stats["p99_ms"] == pytest.approx(2.0 + 0.01 * 8.0)
+
+
+def test_bench_scale_quick(tmp_path, capsys):
+    """The scale bench at tiny sizes: its rows, its goals, and XLA's flops of one step
+    (deterministic) growing linearly with N, O(N K), not as N^2."""
+    path = tmp_path / "scale.json"
+    assert bench.main(["scale", "--quick", "--json", str(path)]) == 0
+    report = json.loads(path.read_text())
+    steps = {(r["policy"], r["agents"]): r for r in report["rows"] if r["kind"] == "step"}
+    assert set(steps) == {(p, n) for p in ("fixed", "policy") for n in (16, 32)}
+    for policy in ("fixed", "policy"):
+        ratio = steps[(policy, 32)]["flops_per_step"] / steps[(policy, 16)]["flops_per_step"]
+        assert 1.5 < ratio < 2.5, (policy, ratio)  # all pairs would give ~4
+    assert report["rows_per_qp"] == 1 + 8 + 4 + 4
+    assert report["episode"]["agents"] == 32 and report["episode"]["length"] == 5
+    assert report["goals"]["episode_s"]["met"] in (True, False)
+    assert "| batch | fixed | 2 | 16 |" in capsys.readouterr().out
+    assert bench.main(["scale", "--batches", "4y16"]) == 2

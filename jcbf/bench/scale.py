@@ -9,8 +9,8 @@ table per step (:mod:`jcbf.model.tables`). Rows:
   ((zeta, eta) = (1, 1.5)) and for the GNN policy (an untrained
   :class:`jcbf.policies.OnlineCBF` with mean aggregation: the cost of a trained one):
   STEPS steps in one ``lax.scan``, best of `repeats`; agent-steps/s, XLA's flops and
-  temporary bytes per step (cost and memory analysis of the compiled scan divided by its
-  steps) and compile time;
+  temporary bytes of one step (cost and memory analysis of a one-step program) and the
+  scan's compile time;
 * ``batch``: E x N at a constant N E (fixed CBF), the same scan vmapped over E;
 * ``episode``: one 1,024-agent fixed-CBF episode of up to 500 steps
   (:func:`jcbf.rollout.team.team_rollout`), wall time, compile time and its reach and
@@ -57,34 +57,52 @@ def scale_params(num_agents: int, seed: int = 0, backend: str = "cells") -> env.
     return env.make_env_params(scenario, config)
 
 
+def _one_step(params, policy):
+    """state, key -> next state: one step with its tables (what each scan step runs)."""
+
+    def step(state, step_key):
+        tables = None if params.tables is None else step_tables(state, params)
+        theta = policy(step_key, state, tables=tables)
+        return env.step(state, theta, params, None, tables)[0]
+
+    return step
+
+
 def _steps(params, policy, steps: int):
     """A function key -> final positions [N, 2] of `steps` steps (no auto-reset: a done
     episode keeps stepping, which costs the same)."""
+    step = _one_step(params, policy)
 
     def run(key):
         state = env.reset(key, params)
-
-        def body(state, step_key):
-            tables = None if params.tables is None else step_tables(state, params)
-            theta = policy(step_key, state, tables=tables)
-            state, _, _, _ = env.step(state, theta, params, None, tables)
-            return state, None
-
-        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
+        state, _ = jax.lax.scan(lambda s, k: (step(s, k), None), state,
+                                jax.random.split(key, steps))
         return state.positions
 
     return run
 
 
-def _measure(fn, args, agents_per_call: int, steps: int, repeats: int) -> dict:
-    compiled, compile_s = aot(fn, args)
-    figures = cost_figures(compiled)
-    memory = compiled.memory_analysis()
+def _measure(params, policy, envs: int, steps: int, repeats: int) -> dict:
+    """Time `steps` steps of `envs` environments in one scan (vmapped when envs > 1); the
+    flops and temporaries of ONE step come from a program of one step (XLA's cost
+    analysis counts a loop body once, whatever its trip count)."""
+    run, step = _steps(params, policy, steps), _one_step(params, policy)
+    keys = jax.random.split(jax.random.PRNGKey(0), envs)
+    states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    if envs == 1:
+        args, one_args = (keys[0],), (jax.tree.map(lambda x: x[0], states), keys[0])
+    else:
+        run, step = jax.vmap(run), jax.vmap(step)
+        args, one_args = (keys,), (states, keys)
+    compiled, compile_s = aot(run, args)
+    one, _ = aot(step, one_args)
+    figures = cost_figures(one)
+    memory = one.memory_analysis()
     timing, _ = time_compiled(compiled, args, repeats)
     per_step = timing["seconds_per_call"] / steps
     return {"seconds_per_step": per_step,
-            "agent_steps_per_s": agents_per_call / per_step,
-            "flops_per_step": figures["flops"] / steps,
+            "agent_steps_per_s": params.num_agents * envs / per_step,
+            "flops_per_step": figures["flops"],
             "temp_bytes": None if memory is None else int(memory.temp_size_in_bytes),
             "compile_s": compile_s}
 
@@ -106,15 +124,12 @@ def bench_scale(sizes: Sequence[int] = SIZES, batches: Sequence[tuple[int, int]]
         for name, policy in (("fixed", fixed), ("policy", online)):
             progress(f"scale: N = {n}, {name}, {steps} steps ...")
             rows.append({"kind": "step", "policy": name, "agents": n, "envs": 1,
-                         **_measure(_steps(params, policy, steps), (key,), n, steps,
-                                    repeats)})
+                         **_measure(params, policy, 1, steps, repeats)})
     for e, n in batches:
         params = scale_params(n)
         progress(f"scale: E = {e} x N = {n}, fixed, {steps} steps ...")
-        run = jax.vmap(_steps(params, fixed, steps))
-        keys = jax.random.split(key, e)
         rows.append({"kind": "batch", "policy": "fixed", "agents": n, "envs": e,
-                     **_measure(run, (keys,), n * e, steps, repeats)})
+                     **_measure(params, fixed, e, steps, repeats)})
     report = {"benchmark": "scale", "rows": rows, "steps": steps,
               "rows_per_qp": 1 + ROWS[0] + ROWS[1] + 4,
               "layout": {"density": 0.5, "obstacles_per_agent": 1 / 8,

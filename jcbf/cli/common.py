@@ -1,4 +1,5 @@
-"""What every CLI shares: the exit-2 wrapper, field -> flag names, scenario flags."""
+"""What every CLI shares: the exit-2 wrapper, field -> flag names, scenario flags, the
+capped-QP flags."""
 
 from __future__ import annotations
 
@@ -8,17 +9,25 @@ import sys
 from collections.abc import Callable, Mapping
 
 from jcbf.common.errors import InputError
+from jcbf.config import NEIGHBOUR_BACKENDS
 from jcbf.scenarios import Scenario, get_scenario, random_scenario_name
 from jcbf.scenarios.named import SCENARIO_NAMES_HELP
 
 EXIT_INPUT_ERROR = 2
 
+# Library fields whose flag is not simply --field-name in every CLI that has the flag
+# (a CLI's own `flags` come first): the capped-QP flags of add_qp_rows_arguments.
+COMMON_FLAGS = {"qp_agent_rows": "--qp-rows", "qp_obstacle_rows": "--qp-rows"}
+
 
 def flag_of(field: str, flags: Mapping[str, str] | None = None) -> str:
-    """The flag that sets library field `field`: ``flags[field]``, else ``--field-name``
-    (a name that already is a flag, ``--x``, stays as it is)."""
+    """The flag that sets library field `field`: ``flags[field]``, else
+    ``COMMON_FLAGS[field]``, else ``--field-name`` (a name that already is a flag, ``--x``,
+    stays as it is)."""
     if flags and field in flags:
         return flags[field]
+    if field in COMMON_FLAGS:
+        return COMMON_FLAGS[field]
     if field.startswith("-"):
         return field
     return "--" + field.replace("_", "-")
@@ -143,3 +152,57 @@ def add_checkpoint_slot_arguments(parser: argparse.ArgumentParser,
                         help=f"neighbour slots ({slots_note})")
     parser.add_argument("--max-obstacles", type=int, default=None, metavar="M",
                         help=f"obstacle slots ({slots_note})")
+
+
+def add_qp_rows_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add --qp-rows KA,KO, --neighbour-backend, --cell-capacity: the capped QP
+    (ControllerConfig.qp_agent_rows / qp_obstacle_rows, neighbour_backend,
+    cell_capacity). They all default to None, so that
+    :func:`controller_overrides_from_args` can tell which were given."""
+    group = parser.add_argument_group("capped QP (default: a row for every neighbour)")
+    # A string, parsed by controller_overrides_from_args: a bad value is a one-line error.
+    group.add_argument("--qp-rows", default=None, metavar="KA,KO",
+                       help="keep each agent's KA agent and KO obstacle neighbours of "
+                            "smallest clearance only: 1 + KA + KO + 4 QP rows (integers "
+                            ">= 1; default: every neighbour)")
+    group.add_argument("--neighbour-backend", choices=NEIGHBOUR_BACKENDS, default=None,
+                       help="neighbour-table search of the capped QP: dense (default, top-k "
+                            "over all pairs) or cells (cell list, O(N K))")
+    group.add_argument("--cell-capacity", type=int, default=None, metavar="C",
+                       help="agents (obstacles) per cell with --neighbour-backend cells "
+                            "(>= 1; default max(8, 2 K))")
+
+
+def _parse_qp_rows(text: str) -> tuple[int, int]:
+    parts = text.split(",")
+    try:
+        rows = tuple(int(part) for part in parts)
+    except ValueError:
+        rows = ()
+    if len(rows) != 2 or min(rows) < 1:
+        raise InputError.for_field(
+            "--qp-rows", f"must be two integers >= 1, KA,KO (agent and obstacle rows), "
+            f"got {text!r}")
+    return rows
+
+
+def controller_overrides_from_args(args: argparse.Namespace,
+                                   base_capped: bool = False) -> dict:
+    """The ControllerConfig fields that the flags of :func:`add_qp_rows_arguments` set
+    (only those given), for ``ControllerConfig(**...)`` or ``dataclasses.replace``.
+    --neighbour-backend and --cell-capacity apply to a capped QP only: without --qp-rows
+    (and a `base_capped` config, a saved run's, say) they are an InputError naming the
+    flag. Values are range-checked by ControllerConfig (cli_main names the flag)."""
+    fields = {}
+    if args.qp_rows is not None:
+        fields["qp_agent_rows"], fields["qp_obstacle_rows"] = _parse_qp_rows(args.qp_rows)
+    for flag, dest in (("--neighbour-backend", "neighbour_backend"),
+                       ("--cell-capacity", "cell_capacity")):
+        value = getattr(args, dest)
+        if value is None:
+            continue
+        if args.qp_rows is None and not base_capped:
+            raise InputError.for_field(flag, "applies to a capped QP only; use it with "
+                                             "--qp-rows KA,KO")
+        fields[dest] = value
+    return fields

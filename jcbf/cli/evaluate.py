@@ -5,11 +5,13 @@ scenario.
 
     python -m jcbf.evaluate [--policy online|random] [--checkpoint RUN_DIR] \
         (--scenario NAME | --scenario-file F) [--episodes 20] [--first-seed 0] [--step K] \
-        [--stochastic] [--solver exact|osqp] [--figures 3] [--html] --out DIR
+        [--stochastic] [--solver exact|osqp] [--figures 3] [--html] --out DIR \
+        [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
 ``--policy online`` (the default) needs ``--checkpoint``; ``--policy random`` needs no
 checkpoint, and with one takes only the run's controller settings (solver, reward
-shaping) from it. DIR receives what :mod:`jcbf.evaluate` writes.
+shaping, QP rows) from it; --solver and the capped-QP flags override the run's settings.
+DIR receives what :mod:`jcbf.evaluate` writes.
 """
 
 from __future__ import annotations
@@ -20,7 +22,13 @@ import json
 from pathlib import Path
 
 from jcbf import evaluate
-from jcbf.cli.common import add_scenario_arguments, cli_main, scenario_from_args
+from jcbf.cli.common import (
+    add_qp_rows_arguments,
+    add_scenario_arguments,
+    cli_main,
+    controller_overrides_from_args,
+    scenario_from_args,
+)
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.common.validate import check_int, seed_range
@@ -59,17 +67,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--html", action="store_true",
                         help="also write each episode's HTML viewer (episode_SSS.html) "
                              "beside its rollout file")
+    add_qp_rows_arguments(parser)
     parser.add_argument("--out", required=True, help="output folder")
     return parser
 
 
-def _controller(run_dir: Path | None, solver: str | None):
-    """The run's controller config (or the default one), with --solver applied."""
+def _controller(run_dir: Path | None, args: argparse.Namespace):
+    """The run's controller config (or the default one), with --solver and the
+    capped-QP flags applied."""
     from jcbf import train
     config = ControllerConfig() if run_dir is None else train.read_run_config(run_dir).controller
-    if solver is not None:
-        config = dataclasses.replace(config, solver=SolverConfig(name=solver))
-    return config
+    if args.solver is not None:
+        config = dataclasses.replace(config, solver=SolverConfig(name=args.solver))
+    overrides = controller_overrides_from_args(
+        args, base_capped=config.qp_agent_rows is not None)
+    return dataclasses.replace(config, **overrides)
 
 
 @cli_main(flags=FLAGS)
@@ -92,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"checkpoint": None if run_dir is None else str(run_dir), "scenario": scenario.name}
     if args.policy == "online":
         net_params, policy_config, step = load_policy(run_dir, args.step)
-        config = _controller(run_dir, args.solver)
+        config = _controller(run_dir, args)
         env_params = env.make_env_params(scenario, config)
         result = evaluate.evaluate_and_write(
             net_params, policy_config, env_params, seeds, out_dir,
@@ -100,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             deterministic=not args.stochastic, figures=args.figures, html=args.html)
     else:
         step = None
-        config = _controller(run_dir, args.solver)
+        config = _controller(run_dir, args)
         env_params = env.make_env_params(scenario, config)
         result = evaluate.evaluate_random_and_write(
             env_params, seeds, out_dir, meta={**meta, "controller": to_jsonable(config)},

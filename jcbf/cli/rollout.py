@@ -4,7 +4,8 @@
 
     python -m jcbf.rollout (--scenario NAME | --scenario-file F) [--policy fixed|random] \
         [--zeta Z --eta E [--zeta-a .. --zeta-o .. --eta-a .. --eta-o ..]] [--seed S] \
-        [--solver exact|osqp] [--max-steps N] --out r.npz
+        [--solver exact|osqp] [--max-steps N] --out r.npz \
+        [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
 writes the rollout file and prints the DESIGN-2 metrics as one JSON line, last on stdout.
 ``--policy fixed`` (the default) needs ``--zeta`` and ``--eta``; ``--policy random``
@@ -21,7 +22,13 @@ import time
 import jax
 import jax.numpy as jnp
 
-from jcbf.cli.common import add_scenario_arguments, cli_main, scenario_from_args
+from jcbf.cli.common import (
+    add_qp_rows_arguments,
+    add_scenario_arguments,
+    cli_main,
+    controller_overrides_from_args,
+    scenario_from_args,
+)
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.common.validate import check_int, check_seed
@@ -74,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="QP solver: exact (default) or osqp (jaxopt BoxOSQP reference)")
     parser.add_argument("--max-steps", type=int, default=None,
                         help="episode cap (default: the scenario's)")
+    add_qp_rows_arguments(parser)
     parser.add_argument("--out", required=True, help="rollout file to write (.npz)")
     return parser
 
@@ -87,9 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         check_int("max_steps", args.max_steps, 1)
     if not args.out.endswith(".npz"):
         raise InputError(f"--out must end in .npz, got '{args.out}'")
+    controller = controller_overrides_from_args(args)
     check_writable(args.out, "rollout file")
     scenario = scenario_from_args(args)
-    config = ControllerConfig(solver=SolverConfig(name=args.solver))
+    config = ControllerConfig(solver=SolverConfig(name=args.solver), **controller)
     params = env.make_env_params(scenario, config, max_steps=args.max_steps)
     num_steps = int(params.max_steps)
 

@@ -4,7 +4,8 @@
 
     python -m jcbf.sweep (--scenario NAME | --scenario-file F) [--zeta-range 0.1 10] \
         [--eta-range 1 2] [--grid 10 10] [--seeds 20] [--first-seed 0] \
-        [--solver exact|osqp] [--max-steps N] [--random-baseline] [--html] --out DIR
+        [--solver exact|osqp] [--max-steps N] [--random-baseline] [--html] --out DIR \
+        [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
 writes, in DIR, what :mod:`jcbf.sweep.outputs` describes, plus ``config.json``; progress
 goes to stderr, and one JSON line (best combination, timings, output paths) last on
@@ -18,7 +19,14 @@ import json
 import sys
 from pathlib import Path
 
-from jcbf.cli.common import Parser, add_scenario_arguments, cli_main, scenario_from_args
+from jcbf.cli.common import (
+    Parser,
+    add_qp_rows_arguments,
+    add_scenario_arguments,
+    cli_main,
+    controller_overrides_from_args,
+    scenario_from_args,
+)
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable, write_json
 from jcbf.common.validate import check_int, seed_range
@@ -74,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="QP solver: exact (default) or osqp (jaxopt BoxOSQP reference)")
     parser.add_argument("--max-steps", type=int, default=None,
                         help="episode cap (>= 1; default: the scenario's)")
+    add_qp_rows_arguments(parser)
     parser.add_argument("--random-baseline", action="store_true",
                         help="also play the random-CBF baseline (parameters redrawn every "
                              f"{RANDOM_CBF_PERIOD} steps) on the same seeds: "
@@ -104,6 +113,7 @@ def main(argv: list[str] | None = None) -> int:
     grid = parameter_grid(args.zeta_range, args.eta_range, num_zeta, num_eta)
     seeds = seed_range(args.first_seed, args.seeds)
     check_rank(args.rank, args.collision_tolerance)
+    controller = controller_overrides_from_args(args)
     if args.max_steps is not None:
         check_int("max_steps", args.max_steps, 1)
     out = Path(args.out)
@@ -111,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         raise InputError(f"--out '{out}' exists and is not a folder")
     check_writable(out / OUTPUT_FILES["sweep"], "sweep output (--out)")
     scenario = scenario_from_args(args)
-    config = ControllerConfig(solver=SolverConfig(name=args.solver))
+    config = ControllerConfig(solver=SolverConfig(name=args.solver), **controller)
     paths = {name: out / fname for name, fname in OUTPUT_FILES.items()}
 
     # The resolved configuration first, so that even a crashed run says what it was.

@@ -5,6 +5,9 @@ environment (DESIGN 1). Everything here is written for one environment; callers 
 * :mod:`~jcbf.model.cbf`: barriers, class-K function, one agent's CLF and CBF rows;
 * :mod:`~jcbf.model.qp`: one interface, ``solve(CLFCBFQP, SolverConfig)``, two solvers
   (``exact``, the default, and jaxopt BoxOSQP, the reference) and their KKT gradients;
+* :mod:`~jcbf.model.neighbours`, :mod:`~jcbf.model.tables`: each agent's K neighbours
+  of smallest clearance (dense top_k or a cell list), one table per step shared by the
+  capped QP (``ControllerConfig.qp_agent_rows``), the policy and the collision check;
 * :mod:`~jcbf.model.controller`: graph + rows + QP -> every agent's control;
 * :mod:`~jcbf.model.env`: EnvParams/EnvState, reset (seeded perturbation), step, reward.
 
@@ -22,6 +25,10 @@ implements it; "DESIGN" marks where ``DESIGN.md`` pins down or corrects the pape
 ``Policy``                   control depends on its neighbours only
                              (:func:`jcbf.model.graph.agent_neighbours`,
                              :func:`~jcbf.model.graph.obstacle_neighbours`; sigma = 2 m).
+                             Capped variant (documented approximation): the K nearest
+                             by clearance, :func:`jcbf.model.tables.step_tables`, each
+                             solve certified by
+                             :func:`~jcbf.model.controller.dropped_row_violations`.
 ``eq:CLF``, ``eq:CLF_robots`` :func:`jcbf.model.cbf.agent_qp` (the CLF row), with
                              ``V_i = ||p_i - d_i||^2`` and the slack on the right-hand side.
 ``eq:CBF_robots_obs``        :func:`jcbf.model.cbf.barrier`:

@@ -1,0 +1,265 @@
+"""Trained on 8 agents, tested on 1,024 (issue 14): the GCBF+-style transfer table.
+
+    python experiments/transfer.py [--out results/transfer] [--updates 50]
+        [--train-seeds 0,1,2] [--sizes 8,32,128,512,1024] [--seeds 20] [--quick]
+
+* **Training**: 8 agents and 1 obstacle in the 4 m x 4 m arena of
+  ``random(agents=8,obstacles=1,seed=1000,goal_distance=4,perturb=1)`` (the layout seed is
+  in the search range, never a test seed; every episode re-draws starts and goals within
+  1 m of the base), PPO as ``python -m jcbf.train`` runs it, all rows (8 agents: the cap
+  covers everyone), once per training seed and per aggregation (sum, the paper's, and
+  mean). Runs land in ``OUT/runs/<aggregation>/seed<k>`` and are reused when present.
+* **Baselines**: the best collision-free fixed CBF of the 10 x 10 grid, searched on the
+  training distribution (8 agents, search seeds 1000..), with DESIGN's velocity model and
+  with the reciprocal model (no velocity prediction, half the barrier decrease each).
+* **Test**: held-out layouts ``random_scenario(N, max(1, N / 8), seed, goal_distance=4)``
+  for seeds 0..S-1 at every N (same density, 0.5 agents/m^2, and trip lengths), every QP
+  capped at K_a = 8, K_o = 4 rows from a cell-list table (:mod:`jcbf.model.tables`), one
+  episode of up to 500 steps each (:func:`jcbf.rollout.team.team_rollout`).
+
+Columns: reach rate (agents at their goal at the end), safety rate (agents that never
+overlap anything by more than 1 mm), deep-collision agent-steps, and the shares of
+agent-steps whose table was truncated or whose solve was uncertified (a dropped row
+violated at u*). Learned rows: mean ± std across training seeds of the per-seed means;
+fixed rows: mean ± std across the test layouts.
+
+Writes in OUT: results.json (every episode), table.md and transfer.png.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jcbf import paper as ex
+from jcbf import sweep
+from jcbf.cli.common import Parser, cli_main
+from jcbf.common.errors import InputError
+from jcbf.common.files import write_json, write_text
+from jcbf.common.validate import check_int
+from jcbf.config import ControllerConfig, PolicyConfig, PPOConfig, TrainConfig
+from jcbf.model import env
+from jcbf.plot.style import new_figure, save_png
+from jcbf.policies import FixedCBF, OnlineCBF
+from jcbf.rollout.team import team_metrics, team_rollout
+from jcbf.scenarios import get_scenario, random_scenario, random_scenario_name
+
+TRAIN_AGENTS = 8
+TRAIN_LAYOUT_SEED = 1000
+GOAL_DISTANCE = 4.0  # m
+TRAIN_PERTURB = 1.0  # m
+ROWS = (8, 4)  # K_a, K_o of the test QPs
+SIZES = (8, 32, 128, 512, 1024)
+AGGREGATIONS = ("sum", "mean")
+METRICS = ("reach_rate", "safety_rate", "deep_collision_steps", "truncated_rate",
+           "uncertified_rate", "unsolved_rate", "min_clearance", "length")
+QUICK = {"updates": 2, "sizes": (8, 16), "seeds": 2, "grid": (2, 2), "max_steps": 20,
+         "train_seeds": (0,), "ppo": PPOConfig(num_envs=16, num_steps=8, epochs=1,
+                                               minibatches=2)}
+
+
+def obstacles_for(num_agents: int) -> int:
+    return max(1, num_agents // 8)
+
+
+def train_scenario():
+    return get_scenario(random_scenario_name(TRAIN_AGENTS, obstacles_for(TRAIN_AGENTS),
+                                             TRAIN_LAYOUT_SEED, goal_distance=GOAL_DISTANCE,
+                                             perturb=TRAIN_PERTURB))
+
+
+def test_params(num_agents: int, seed: int, controller: ControllerConfig, max_steps=None):
+    scenario = random_scenario(num_agents, obstacles_for(num_agents), seed,
+                               goal_distance=GOAL_DISTANCE)
+    config = ControllerConfig(**{**controller.__dict__, "qp_agent_rows": ROWS[0],
+                                 "qp_obstacle_rows": ROWS[1], "neighbour_backend": "cells",
+                                 "collision_penalty": 0.0})
+    return env.make_env_params(scenario, config, max_steps=max_steps)
+
+
+def play(make_policy, controller: ControllerConfig, sizes, seeds, max_steps, policy_args):
+    """N -> metric -> [S] episodes of the policy built by make_policy(params, *args)."""
+    out = {}
+    for n in sizes:
+        run = jax.jit(lambda p, *a: team_metrics(team_rollout(jax.random.PRNGKey(0), p,
+                                                              make_policy(p, *a))))
+        per = {k: [] for k in METRICS}
+        start = time.perf_counter()
+        for seed in seeds:
+            m = jax.device_get(run(test_params(n, seed, controller, max_steps), *policy_args))
+            for k in METRICS:
+                per[k].append(float(m[k]))
+        ex.log(f"  N = {n}: {len(seeds)} layouts in {time.perf_counter() - start:.0f} s, "
+               f"reach {np.mean(per['reach_rate']):.3f}, "
+               f"safety {np.mean(per['safety_rate']):.3f}")
+        out[n] = per
+    return out
+
+
+def fixed_row(controller: ControllerConfig, grid, search_seeds, sizes, test_seeds,
+              max_steps):
+    result, by_rank = ex.fixed.search_grid(train_scenario(), grid, search_seeds, controller,
+                                           max_steps)
+    index = by_rank["collision-free"]
+    if index is None:
+        ex.log("  no collision-free fixed CBF on the search seeds")
+        return {"cbf_params": None, "episodes": None}
+    theta = jnp.asarray(result.grid[index], jnp.float32)
+    ex.log(f"  best collision-free fixed CBF {np.round(np.asarray(theta), 3).tolist()}")
+    episodes = play(lambda p, th: FixedCBF(th), controller, sizes, test_seeds, max_steps,
+                    (theta,))
+    return {"cbf_params": np.asarray(theta).tolist(), "episodes": episodes}
+
+
+def learned_row(aggregation: str, train_seeds, updates: int, ppo: PPOConfig, root: Path,
+                sizes, test_seeds, max_steps):
+    scenario = train_scenario()
+    per_seed, runs = [], []
+    for seed in train_seeds:
+        config = TrainConfig(scenario=scenario.name, seed=seed, updates=updates,
+                             eval_episodes=0, ppo=ppo,
+                             policy=PolicyConfig(aggregation=aggregation))
+        trained = ex.train_or_load(config, scenario, root / aggregation / f"seed{seed}")
+        ex.log(f"  {aggregation} seed {seed}: {trained.source} {trained.run_dir}")
+        pc = trained.policy
+        make = lambda p, net, pc=pc: OnlineCBF(net, p, pc)
+        per_seed.append(play(make, ControllerConfig(), sizes, test_seeds, max_steps,
+                             (trained.net_params,)))
+        runs.append(trained.describe())
+    return {"runs": runs, "per_seed": per_seed}
+
+
+def summary(results: dict) -> dict:
+    """method -> N -> metric -> {mean, std, over}: learned rows across training seeds
+    (of per-seed means), fixed rows across test layouts."""
+    out = {}
+    for name, row in results["methods"].items():
+        out[name] = {}
+        for n in results["sizes"]:
+            if row.get("per_seed"):
+                values = {k: [float(np.mean(s[n][k])) for s in row["per_seed"]]
+                          for k in METRICS}
+                over = "training seeds"
+            elif row.get("episodes"):
+                values = {k: row["episodes"][n][k] for k in METRICS}
+                over = "test layouts"
+            else:
+                continue
+            out[name][n] = {k: {"mean": float(np.mean(v)),
+                                "std": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
+                                "over": over} for k, v in values.items()}
+    return out
+
+
+def table(results: dict) -> str:
+    lines = ["| method | N | reach rate | safety rate | deep-collision agent-steps | "
+             "truncated | uncertified |", "|---|---|---|---|---|---|---|"]
+    for name, by_n in summary(results).items():
+        for n, m in by_n.items():
+            cell = lambda k, f=".3f", m=m: f"{m[k]['mean']:{f}} ± {m[k]['std']:{f}}"
+            lines.append(f"| {name} | {n} | {cell('reach_rate')} | {cell('safety_rate')} | "
+                         f"{cell('deep_collision_steps', '.1f')} | "
+                         f"{cell('truncated_rate')} | {cell('uncertified_rate', '.1e')} |")
+    goal = results.get("goal")
+    if goal:
+        lines.append(f"\nGoal at N = {goal['at']}: safety rate >= {goal['safety']}, reach "
+                     f"rate >= {goal['reach']}; best method {goal['best']}: "
+                     f"{'met' if goal['met'] else 'not met'}")
+    return "\n".join(lines)
+
+
+def plot(results: dict, out: Path) -> Path:
+    fig = new_figure((10, 3.6))
+    axes = fig.subplots(1, 2)
+    for name, by_n in summary(results).items():
+        sizes = sorted(by_n)
+        for ax, k in zip(axes, ("reach_rate", "safety_rate"), strict=True):
+            mean = np.array([by_n[n][k]["mean"] for n in sizes])
+            std = np.array([by_n[n][k]["std"] for n in sizes])
+            ax.errorbar(sizes, mean, yerr=std, marker="o", capsize=3, label=name)
+    for ax, title in zip(axes, ("reach rate", "safety rate"), strict=True):
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("agents N (same density)")
+        ax.set_title(title)
+    axes[0].legend(fontsize=8)
+    return save_png(fig, out)
+
+
+def goal(results: dict, at: int, safety: float = 0.99, reach: float = 0.9) -> dict | None:
+    rows = {name: by_n[at] for name, by_n in summary(results).items() if at in by_n}
+    if not rows:
+        return None
+    score = lambda m: (m["safety_rate"]["mean"] >= safety, m["reach_rate"]["mean"])
+    best = max(rows, key=lambda name: score(rows[name]))
+    m = rows[best]
+    return {"at": at, "safety": safety, "reach": reach, "best": best,
+            "safety_rate": m["safety_rate"]["mean"], "reach_rate": m["reach_rate"]["mean"],
+            "met": m["safety_rate"]["mean"] >= safety and m["reach_rate"]["mean"] >= reach}
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    parser = Parser(prog="python experiments/transfer.py",
+                    description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", default="results/transfer")
+    parser.add_argument("--updates", type=int, default=50)
+    parser.add_argument("--train-seeds", default="0,1,2")
+    parser.add_argument("--sizes", default=",".join(map(str, SIZES)))
+    parser.add_argument("--seeds", type=int, default=20,
+                        help="test layouts 0..S-1 and fixed-CBF search seeds 1000..")
+    parser.add_argument("--aggregations", default=",".join(AGGREGATIONS))
+    parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
+    args = parser.parse_args(argv)
+    try:
+        sizes = tuple(int(v) for v in args.sizes.split(",") if v.strip())
+        train_seeds = tuple(int(v) for v in args.train_seeds.split(",") if v.strip())
+    except ValueError:
+        raise InputError("--sizes and --train-seeds: comma-separated integers") from None
+    aggregations = [a.strip() for a in args.aggregations.split(",") if a.strip()]
+    for a in aggregations:
+        PolicyConfig(aggregation=a)  # InputError naming aggregation
+    if args.quick:
+        sizes, train_seeds = QUICK["sizes"], QUICK["train_seeds"]
+        seeds, updates, grid = QUICK["seeds"], QUICK["updates"], QUICK["grid"]
+        max_steps, ppo = QUICK["max_steps"], QUICK["ppo"]
+    else:
+        seeds = check_int("--seeds", args.seeds, 1)
+        updates = check_int("--updates", args.updates, 1)
+        grid, max_steps, ppo = sweep.DEFAULT_GRID, None, PPOConfig()
+    for n in sizes:
+        check_int("--sizes", n, 1)
+    search_seeds, test_seeds = ex.split_seeds(seeds)
+    out = Path(args.out)
+    results = {"sizes": list(sizes), "test_seeds": test_seeds, "search_seeds": search_seeds,
+               "train_scenario": train_scenario().name, "rows": list(ROWS),
+               "goal_distance": GOAL_DISTANCE, "methods": {}}
+
+    def save():
+        results["goal"] = goal(results, max(sizes))
+        write_json(out / "results.json", results, "results.json")
+        write_text(out / "table.md", table(results), "table.md")
+
+    for name, controller in (("best fixed (velocity)", ControllerConfig()),
+                             ("best fixed (reciprocal)",
+                              ControllerConfig(neighbour_model="reciprocal"))):
+        ex.log(f"{name}: grid search on {TRAIN_AGENTS} agents ...")
+        results["methods"][name] = fixed_row(controller, grid, search_seeds, sizes,
+                                             test_seeds, max_steps)
+        save()
+    for aggregation in aggregations:
+        ex.log(f"online CBF ({aggregation}) ...")
+        results["methods"][f"online ({aggregation})"] = learned_row(
+            aggregation, train_seeds, updates, ppo, out / "runs", sizes, test_seeds, max_steps)
+        save()
+    plot(results, out / "transfer.png")
+    print(table(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
