@@ -41,6 +41,9 @@ AGGREGATIONS = ("sum", "mean", "attention")
 TRAIN_COLLISION_PENALTY = 5.0
 # What PPO maximises (PPOConfig.objective): the team return (the paper's) or each agent's.
 OBJECTIVES = ("team", "individual")
+# Training algorithms (TrainConfig.algo): PPO (the paper's RL) or analytic policy
+# gradients through the differentiable environment and QP (jcbf.train.apg).
+ALGOS = ("ppo", "apg")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -305,6 +308,51 @@ class PPOConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class APGConfig:
+    """Analytic policy gradients (jcbf.train.apg): the team return of windows of
+    `horizon` steps differentiated through env.step and the QP, the tail bootstrapped by
+    the team critic (short-horizon actor-critic). Frozen and hashable: static under jit.
+
+    num_envs environments per update, each advancing `horizon` steps (auto-reset; the
+    gradient stops at window boundaries and at resets); learning rates and the global-norm
+    clip of the actor and of the critic; gamma, td_lambda: the critic's TD(lambda) target,
+    computed as PPO's (jcbf.train.losses.compute_gae, truncation bootstrapped);
+    critic_epochs x critic_minibatches Adam steps of the critic per update;
+    reward_scale as PPO's.
+    """
+
+    num_envs: int = 256
+    horizon: int = 32
+    learning_rate: float = 1e-3
+    max_grad_norm: float = 1.0
+    critic_learning_rate: float = 1e-3
+    critic_max_grad_norm: float = 0.5
+    gamma: float = 0.99
+    td_lambda: float = 0.95
+    critic_epochs: int = 4
+    critic_minibatches: int = 4
+    reward_scale: float = 0.1
+
+    def __post_init__(self):
+        for name in ("num_envs", "horizon", "critic_epochs", "critic_minibatches"):
+            check_int(name, getattr(self, name), 1)
+        if (self.num_envs * self.horizon) % self.critic_minibatches:
+            raise InputError.for_field(
+                "critic_minibatches", f"({self.critic_minibatches}) must divide num_envs * "
+                f"horizon ({self.num_envs * self.horizon})")
+        for name in ("gamma", "td_lambda"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+                raise InputError.for_field(name, f"must be in [0, 1], got {value}")
+        for name in ("learning_rate", "max_grad_norm", "critic_learning_rate",
+                     "critic_max_grad_norm", "reward_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise InputError.for_field(name,
+                                           f"must be a positive finite number, got {value}")
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """A whole training run. Defaults: poc on this 2-core CPU in a few minutes."""
 
@@ -321,8 +369,13 @@ class TrainConfig:
     # parameters that shave the discrete-time safety margin (README, Training).
     controller: ControllerConfig = dataclasses.field(
         default_factory=lambda: ControllerConfig(collision_penalty=TRAIN_COLLISION_PENALTY))
+    # "ppo" (the default) or "apg" (ALGOS); apg: its settings (unused by PPO).
+    algo: str = "ppo"
+    apg: APGConfig = dataclasses.field(default_factory=APGConfig)
 
     def __post_init__(self):
+        if self.algo not in ALGOS:
+            raise InputError.for_field("algo", f"must be one of {ALGOS}, got {self.algo!r}")
         check_seed("seed", self.seed)
         for name in ("updates", "checkpoint_every", "keep_checkpoints"):
             check_int(name, getattr(self, name), 1)
@@ -330,8 +383,19 @@ class TrainConfig:
 
     @property
     def objective(self) -> str:
-        """What the run maximises: ``ppo.objective`` (OBJECTIVES)."""
-        return self.ppo.objective
+        """What the run maximises: ``ppo.objective`` (OBJECTIVES); APG always the team's."""
+        return "team" if self.algo == "apg" else self.ppo.objective
+
+    @property
+    def env_steps_per_update(self) -> int:
+        """Environment-steps one update consumes (num_envs x steps of the algorithm)."""
+        if self.algo == "apg":
+            return self.apg.num_envs * self.apg.horizon
+        return self.ppo.num_envs * self.ppo.num_steps
+
+    @property
+    def num_envs(self) -> int:
+        return self.apg.num_envs if self.algo == "apg" else self.ppo.num_envs
 
 
 # PPOConfig fields added after runs were first saved, with the value that reproduces
@@ -345,7 +409,8 @@ def train_config_from_dict(data: dict) -> TrainConfig:
     controller = dict(data.pop("controller"))
     controller["solver"] = SolverConfig(**controller["solver"])
     ppo = {**_PPO_FIELDS_ADDED, **data.pop("ppo")}
-    return TrainConfig(ppo=PPOConfig(**ppo),
+    apg = APGConfig(**data.pop("apg", {}))
+    return TrainConfig(ppo=PPOConfig(**ppo), apg=apg,
                        policy=PolicyConfig(**data.pop("policy")),
                        controller=ControllerConfig(**controller), **data)
 

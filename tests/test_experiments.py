@@ -525,3 +525,60 @@ def test_robustness_script(run_dir, tmp_path):
                                    plain.metrics[metric], rtol=1e-6, atol=1e-6)
     _png(out / "poc.png")
     assert "| perfect |" in (out / "table.md").read_text()
+
+
+def test_transfer_summary_and_goal_by_hand():
+    """experiments/transfer.py's table: learned rows across training seeds (of per-seed
+    means), fixed rows across layouts, and the goal read at the largest N."""
+    transfer = _script("transfer")
+    metrics = transfer.METRICS
+    one = lambda reach, safe: {k: [0.0, 0.0] for k in metrics} | {
+        "reach_rate": reach, "safety_rate": safe}
+    results = {"sizes": [8, 64], "methods": {
+        "fixed": {"episodes": {8: one([1.0, 0.8], [1.0, 1.0]), 64: one([0.9, 0.7], [1.0, 0.96])}},
+        "online": {"per_seed": [{8: one([1.0, 1.0], [1.0, 1.0]), 64: one([1.0, 1.0], [1.0, 1.0])},
+                                {8: one([0.5, 0.5], [1.0, 1.0]), 64: one([0.8, 1.0], [1.0, 1.0])}]},
+    }}
+    s = transfer.summary(results)
+    assert s["fixed"][64]["reach_rate"]["mean"] == pytest.approx(0.8)
+    assert s["fixed"][64]["reach_rate"]["std"] == pytest.approx(np.std([0.9, 0.7], ddof=1))
+    assert s["online"][8]["reach_rate"]["mean"] == pytest.approx(0.75)  # (1.0 + 0.5) / 2
+    assert s["online"][64]["reach_rate"]["std"] == pytest.approx(np.std([1.0, 0.9], ddof=1))
+    g = transfer.goal(results, 64)
+    # fixed is not safe enough (0.98 < 0.99), online is safe with reach 0.95 >= 0.9.
+    assert g["best"] == "online" and g["met"]
+    assert "| online | 64 |" in transfer.table(results | {"goal": g})
+
+
+@pytest.mark.slow
+def test_transfer_script_quick(tmp_path):
+    out = tmp_path / "transfer"
+    assert _script("transfer").main(["--quick", "--out", str(out)]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert set(data["methods"]) == {"best fixed (velocity)", "best fixed (reciprocal)",
+                                    "online (sum)", "online (mean)"}
+    assert (out / "transfer.png").stat().st_size > 0
+
+
+def test_apg_vs_ppo_reaching_by_hand():
+    script = _script("apg_vs_ppo")
+    point = lambda u, minutes, success, speed: {
+        "update": u, "env_steps": 8192 * u, "minutes": minutes, "success": success,
+        "pct_speed": speed, "episode_success": success, "spl": 0.0, "deep_collisions": 0.0}
+    a = [point(5, 1.0, 0.5, 0.6), point(10, 2.0, 0.9, 0.7)]
+    b = [point(5, 1.2, 0.7, 0.8), point(10, 2.2, 0.9, 0.9)]
+    mean = script.mean_curve([a, b])
+    assert mean[0]["minutes"] == pytest.approx(1.1) and mean[1]["success"] == pytest.approx(0.9)
+    # both thresholds must be met at once: update 5 has the speed but not the success
+    assert script.first_reaching(mean, 0.8, 0.7)["update"] == 10
+    assert script.first_reaching(mean, 0.95, 0.0) is None
+
+
+@pytest.mark.slow
+def test_apg_vs_ppo_script_quick(tmp_path):
+    out = tmp_path / "apg"
+    assert _script("apg_vs_ppo").main(["--quick", "--scenarios", "poc", "--out",
+                                       str(out)]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert set(data["scenarios"]["poc"]["algos"]) == {"ppo", "apg"}
+    assert [g["horizon"] for g in data["gradient_norms"]] == [2, 4]

@@ -1,4 +1,5 @@
-"""``python -m jcbf.train``: PPO training of the GNN CBF-tuning policy.
+"""``python -m jcbf.train``: training of the GNN CBF-tuning policy, by PPO (default) or by
+analytic policy gradients through the environment and the QP (``--algo apg``).
 
 ::
 
@@ -9,8 +10,9 @@
         [--checkpoint-every K] [--eval-episodes N] [--learning-rate LR] \
         [--epochs K] [--minibatches B] [--objective team|individual] \
         [--truncation bootstrap|cut] [--neighbour-model velocity|reciprocal] \
-        [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed]
-        [--aggregation sum|mean|attention]
+        [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed] \
+        [--aggregation sum|mean|attention] [--algo ppo|apg] [--horizon H] \
+        [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
 writes the run folder of :mod:`jcbf.train.run_folder`. ``--resume`` continues from the
 newest readable checkpoint with the saved config and RNG stream; only ``--updates`` (to
@@ -27,12 +29,19 @@ from pathlib import Path
 
 import jax
 
-from jcbf.cli.common import add_random_layout_arguments, cli_main, scenario_name_from_args
+from jcbf.cli.common import (
+    add_qp_rows_arguments,
+    add_random_layout_arguments,
+    cli_main,
+    controller_overrides_from_args,
+    scenario_name_from_args,
+)
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.common.validate import check_number
 from jcbf.config import (
     AGGREGATIONS,
+    ALGOS,
     NEIGHBOUR_MODELS,
     OBJECTIVES,
     SOLVERS,
@@ -98,6 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--aggregation", choices=AGGREGATIONS,
                         help="GNN pooling over neighbours: sum (the paper's, default), mean "
                              "or attention (density invariant; jcbf.policies.gnn)")
+    add_qp_rows_arguments(parser)
+    parser.add_argument("--algo", choices=ALGOS,
+                        help="ppo (default) or apg: the team return differentiated through "
+                             "env.step and the QP over --horizon steps (jcbf.train.apg); "
+                             "--num-envs and --learning-rate then set APG's")
+    parser.add_argument("--horizon", type=int,
+                        help=f"APG window H in steps (default {base.apg.horizon})")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its latest checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -135,6 +151,9 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
         controller = dataclasses.replace(controller, solver=SolverConfig(name=args.solver))
     if args.neighbour_model is not None:
         controller = dataclasses.replace(controller, neighbour_model=args.neighbour_model)
+    # --qp-rows etc. (given ones only: a resumed run keeps its saved rows).
+    controller = dataclasses.replace(controller, **controller_overrides_from_args(
+        args, base_capped=controller.qp_agent_rows is not None))
     if args.truncation is not None:
         ppo_kw["bootstrap_truncation"] = TRUNCATIONS[args.truncation]
     if args.collision_penalty is not None:
@@ -146,9 +165,18 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
     if args.aggregation is not None:
         policy_config = dataclasses.replace(policy_config, aggregation=args.aggregation)
     # The configs validate their fields; cli_main names the flag of a field at fault.
+    algo = base.algo if args.algo is None else args.algo
+    apg_kw = {}
+    if algo == "apg":  # the shared flags set the algorithm's own fields
+        apg_kw = {k: ppo_kw.pop(k) for k in ("num_envs", "learning_rate") if k in ppo_kw}
+    if args.horizon is not None:
+        if algo != "apg":
+            raise InputError("--horizon is APG's window; use it with --algo apg")
+        apg_kw["horizon"] = args.horizon
     ppo_config = dataclasses.replace(base.ppo, **ppo_kw)
-    return dataclasses.replace(base, ppo=ppo_config, policy=policy_config,
-                               controller=controller, **top)
+    apg_config = dataclasses.replace(base.apg, **apg_kw)
+    return dataclasses.replace(base, ppo=ppo_config, apg=apg_config, policy=policy_config,
+                               controller=controller, algo=algo, **top)
 
 
 def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig) -> TrainConfig:

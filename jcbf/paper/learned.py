@@ -38,7 +38,7 @@ from jcbf.train.run_folder import METRICS_FILE, load_policies
 # The paper's "all agents reach their destinations", as a rate over held-out episodes.
 QUALITY = 0.9
 # The learning curve's columns: metric -> its mean over the search episodes.
-CURVE_METRICS = ("episode_success", "success", "spl", "deep_collisions")
+CURVE_METRICS = ("episode_success", "success", "spl", "pct_speed", "deep_collisions")
 
 
 def curve_checkpoints(config: TrainConfig, curve_every: int) -> TrainConfig:
@@ -71,7 +71,7 @@ def learning_curve(policy: TrainedPolicy, scenario: Scenario, seeds: Sequence[in
     mngr.close()
     minutes = update_minutes(policy.run_dir)
     params = experiment_env_params(scenario, policy.controller, max_steps)
-    per_update = policy.config.ppo.num_envs * policy.config.ppo.num_steps
+    per_update = policy.config.env_steps_per_update
     curve = []
     for net_params, policy_config, step in load_policies(policy.run_dir, steps):
         _, per_episode = online_episodes(net_params, policy_config, params, seeds)

@@ -114,7 +114,8 @@ def train_or_load(config: TrainConfig, scenario: Scenario, run_dir: str | Path,
     check_writable(config_path, "run folder")
     write_run_files(run_dir, config, scenario)
     log(f"{'resuming' if resume else 'training'} {config.updates} updates of "
-        f"{config.ppo.num_envs} x {config.ppo.num_steps} steps on {scenario.name} in "
+        f"{config.num_envs} x {config.env_steps_per_update // config.num_envs} steps "
+        f"({config.algo}) on {scenario.name} in "
         f"{run_dir}")
     runner, _ = train(config, scenario, run_dir, resume=resume, progress=progress,
                        evaluate_at_end=False)

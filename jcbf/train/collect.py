@@ -37,7 +37,6 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     graphs = lambda s, p, c: graph_of(s, p, c, None, tables_of(s, p) if capped else None)
     apply = jax.vmap(policy.apply_graph, in_axes=(None, 0, None))
     step = jax.vmap(env.step, in_axes=(0, 0, None, None, 0))
-    reset = jax.vmap(env.reset, in_axes=(0, None))
     agent_mask = env_params.agent_mask
 
     def one_step(carry, _):
@@ -65,35 +64,9 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
             truncation_value = jnp.zeros_like(out.value)
             team_truncation_value = jnp.zeros_like(out.team_value)
 
-        speed = jnp.linalg.norm(info["controls"], axis=-1)
-        stats = EpisodeStats(
-            team_return=stats.team_return + jnp.sum(reward, axis=-1),
-            path_length=stats.path_length + jnp.where(active, speed * env_params.dt, 0.0),
-            whole=stats.whole)
-        start_dist = jnp.linalg.norm(next_state.goals - next_state.starts, axis=-1)
-        spl_agent = spl_per_agent(start_dist, stats.path_length, next_state.reached)
-        num_real = jnp.maximum(jnp.sum(agent_mask), 1)
-        episode = {
-            "done": done,
-            # The summaries count whole episodes only, not the staggered first ones.
-            "counted": done & stats.whole,
-            "truncated": team_truncated,
-            "return": stats.team_return,
-            "success": jnp.sum(next_state.reached & agent_mask, axis=-1) / num_real,
-            "episode_success": jnp.all(next_state.reached, axis=-1),
-            "spl": jnp.sum(jnp.where(agent_mask, spl_agent, 0.0), axis=-1) / num_real,
-            "length": next_state.t,
-            "infeasible": jnp.sum(active & ~info["feasible"], axis=-1),
-            "collided": jnp.sum(active & info["collided"], axis=-1),
-            "active": jnp.sum(active, axis=-1),
-            "reward": jnp.sum(reward, axis=-1),
-        }
-
-        fresh = reset(jax.random.split(key_reset, done.shape[0]), env_params)
-        restart = lambda new, old: jnp.where(
-            done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
-        next_state = jax.tree.map(restart, fresh, next_state)
-        stats = jax.tree.map(restart, zero_stats(*stats.path_length.shape, whole=True), stats)
+        stats, episode = track_episodes(stats, state, next_state, reward, done, info,
+                                        env_params)
+        next_state, stats = restart_done(key_reset, next_state, stats, done, env_params)
 
         transition = Transition(
             state=state, graph=graph, z=z, log_prob=log_prob, value=out.value,
@@ -107,6 +80,51 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         one_step, carry, None, length=ppo_config.num_steps)
     runner = runner.replace(env_state=env_state, stats=stats, key=key)
     return runner, transitions, episodes
+
+
+def track_episodes(stats: EpisodeStats, state, next_state, reward, done, info,
+                   env_params: env.EnvParams):
+    """The running episode sums after one step of E environments, and the step's episode
+    record for :func:`episode_summary` (leading axis E everywhere). Shared by every
+    trainer (PPO here, APG in jcbf.train.apg), so that their logs mean the same."""
+    agent_mask = env_params.agent_mask
+    active = ~state.reached & agent_mask
+    team_truncated = done & ~jnp.all(next_state.reached, axis=-1)
+    speed = jnp.linalg.norm(info["controls"], axis=-1)
+    stats = EpisodeStats(
+        team_return=stats.team_return + jnp.sum(reward, axis=-1),
+        path_length=stats.path_length + jnp.where(active, speed * env_params.dt, 0.0),
+        whole=stats.whole)
+    start_dist = jnp.linalg.norm(next_state.goals - next_state.starts, axis=-1)
+    spl_agent = spl_per_agent(start_dist, stats.path_length, next_state.reached)
+    num_real = jnp.maximum(jnp.sum(agent_mask), 1)
+    episode = {
+        "done": done,
+        # The summaries count whole episodes only, not the staggered first ones.
+        "counted": done & stats.whole,
+        "truncated": team_truncated,
+        "return": stats.team_return,
+        "success": jnp.sum(next_state.reached & agent_mask, axis=-1) / num_real,
+        "episode_success": jnp.all(next_state.reached, axis=-1),
+        "spl": jnp.sum(jnp.where(agent_mask, spl_agent, 0.0), axis=-1) / num_real,
+        "length": next_state.t,
+        "infeasible": jnp.sum(active & ~info["feasible"], axis=-1),
+        "collided": jnp.sum(active & info["collided"], axis=-1),
+        "active": jnp.sum(active, axis=-1),
+        "reward": jnp.sum(reward, axis=-1),
+    }
+    return stats, episode
+
+
+def restart_done(key: jax.Array, next_state, stats: EpisodeStats, done, env_params):
+    """Environments whose episode ended restart from a fresh layout (and fresh sums)."""
+    fresh = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, done.shape[0]),
+                                                   env_params)
+    restart = lambda new, old: jnp.where(
+        done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
+    next_state = jax.tree.map(restart, fresh, next_state)
+    stats = jax.tree.map(restart, zero_stats(*stats.path_length.shape, whole=True), stats)
+    return next_state, stats
 
 
 def episode_summary(episodes: dict) -> dict:

@@ -26,16 +26,17 @@ from jcbf.model import env
 from jcbf.plot import plot_learning_curve
 from jcbf.scenarios import Scenario
 from jcbf.train import checkpoint
+from jcbf.train.apg import compile_apg_update
 from jcbf.train.logging import MetricsLog
 from jcbf.train.run_folder import EVAL_DIR, LEARNING_CURVE_FILE, build_runner
 from jcbf.train.update import compile_update
 
 
 def check_devices(config: TrainConfig) -> int:
-    """The number of devices, which must divide ``ppo.num_envs`` (field ``num_envs``)."""
+    """The number of devices, which must divide the environments (field ``num_envs``)."""
     num_devices = len(jax.devices())
-    if config.ppo.num_envs % num_devices:
-        raise InputError.for_field("num_envs", f"({config.ppo.num_envs}) must be divisible "
+    if config.num_envs % num_devices:
+        raise InputError.for_field("num_envs", f"({config.num_envs}) must be divisible "
                                    f"by the number of devices ({num_devices})")
     return num_devices
 
@@ -54,8 +55,12 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
         raise InputError(f"'{run_dir}' already holds checkpoints; pass --resume to "
                          "continue that run or choose a new --out")
 
-    update_fn, compile_s = compile_update(runner, env_params, config.ppo, config.policy)
-    steps_per_update = config.ppo.num_envs * config.ppo.num_steps
+    if config.algo == "apg":
+        update_fn, compile_s = compile_apg_update(runner, env_params, config.apg,
+                                                  config.policy)
+    else:
+        update_fn, compile_s = compile_update(runner, env_params, config.ppo, config.policy)
+    steps_per_update = config.env_steps_per_update
     # With several processes (jax.distributed) only the first writes logs and figures;
     # orbax coordinates the checkpoint writes itself.
     primary = jax.process_index() == 0
@@ -92,7 +97,7 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
         return runner, log.rows
     if log.rows:
         plot_learning_curve(log.rows, run_dir / LEARNING_CURVE_FILE,
-                                 title=f"PPO on {scenario.name}")
+                                 title=f"{config.algo.upper()} on {scenario.name}")
     if evaluate_at_end and config.eval_episodes > 0:
         net_params = jax.device_get(runner.net_params)  # replicated: a host copy
         evaluate_and_write(net_params, config.policy, env_params,

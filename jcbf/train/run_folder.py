@@ -67,7 +67,13 @@ def run_scenario(run_dir: Path) -> Scenario:
 
 def build_runner(config: TrainConfig, env_params: env.EnvParams, mesh=None):
     """The initial RunnerState of a config, sharded over the mesh's devices."""
-    runner = init_runner(jax.random.PRNGKey(config.seed), env_params, config.ppo,
+    if config.algo == "apg":
+        from jcbf.train.apg import init_apg_runner  # the APG trainer's own optimisers
+
+        runner = init_apg_runner(jax.random.PRNGKey(config.seed), env_params, config.apg,
+                                 config.policy)
+    else:
+        runner = init_runner(jax.random.PRNGKey(config.seed), env_params, config.ppo,
                              config.policy)
     return shard_runner(runner, env_mesh() if mesh is None else mesh)
 

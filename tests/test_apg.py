@@ -1,0 +1,177 @@
+"""The APG trainer (jcbf.train.apg): its gradient against central finite differences in
+float64, one trace per update, bit-identical resume, finite gradients on degenerate
+geometry, and the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import make_scenario, make_state
+
+from jcbf import train
+from jcbf.cli import train as train_cli
+from jcbf.config import APGConfig, PolicyConfig, SolverConfig, TrainConfig
+from jcbf.model import env, qp
+from jcbf.train import apg, checkpoint
+
+# 2 agents crossing near 1 obstacle: their CBF rows bind within a few steps.
+SCENARIO = make_scenario([[-0.8, 0.3], [0.8, -0.3]], [[0.8, 0.3], [-0.8, -0.3]],
+                         [[0.0, 0.0]], max_steps=40, perturb=0.05)
+POLICY = PolicyConfig(hidden=8)
+APG = APGConfig(num_envs=4, horizon=5, critic_epochs=1, critic_minibatches=2)
+CONFIG = dataclasses.replace(TrainConfig(), scenario=None, scenario_file="tiny.json",
+                             updates=4, checkpoint_every=2, eval_episodes=0, algo="apg",
+                             apg=APG, policy=POLICY)
+
+
+def _f64(tree):
+    return jax.tree.map(lambda x: x.astype(jnp.float64)
+                        if hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jnp.floating)
+                        else x, tree)
+
+
+def test_window_gradient_matches_central_differences_in_float64():
+    """d(-J)/d(one policy parameter), H = 5, 2 agents and 1 obstacle, float64."""
+    with jax.enable_x64(True):
+        params = _f64(env.make_env_params(SCENARIO))
+        config = dataclasses.replace(APG, num_envs=1, critic_minibatches=1)
+        runner = apg.init_apg_runner(jax.random.PRNGKey(3), params, config, POLICY)
+        runner = _f64(runner.replace(env_state=runner.env_state.replace(
+            t=jnp.zeros_like(runner.env_state.t))))
+        actor, critic = apg.split_params(runner.net_params)
+        # A policy that moves the CBF parameters: a visible bias on the head.
+        actor["actor_mean"]["bias"] = jnp.array([0.4, -0.3, 0.5, 0.2])
+        key = jax.random.PRNGKey(0)
+
+        @jax.jit
+        def loss(bias):
+            a = dict(actor, actor_mean=dict(actor["actor_mean"], bias=bias))
+            return apg._window(a, critic, runner, params, config, POLICY, key)[0]
+
+        bias = actor["actor_mean"]["bias"]
+        grad = jax.jit(jax.grad(loss))(bias)
+        eps = 1e-6
+        for k in range(4):
+            e = jnp.zeros(4).at[k].set(eps)
+            fd = (loss(bias + e) - loss(bias - e)) / (2 * eps)
+            np.testing.assert_allclose(float(grad[k]), float(fd), rtol=1e-4, atol=1e-9)
+        assert float(jnp.max(jnp.abs(grad))) > 1e-6  # the window's return does depend on it
+
+
+def _avals(tree):
+    return [(x.shape, x.dtype) for x in jax.tree.leaves(tree)]
+
+
+def test_update_traces_once_and_moves_both_networks():
+    params = env.make_env_params(SCENARIO)
+    runner = apg.init_apg_runner(jax.random.PRNGKey(0), params, APG, POLICY)
+    traces = []
+
+    def counted(r, p):
+        traces.append(1)
+        return apg.apg_update(r, p, APG, POLICY)
+
+    step = jax.jit(counted)
+    state = runner
+    for _ in range(3):
+        new_state, metrics = step(state, params)
+        assert _avals(new_state) == _avals(state)
+        state = new_state
+    assert len(traces) == 1 and int(state.update) == 3
+    for name in ("actor_loss", "grad_norm", "value_loss", "infeasible_rate", "frozen_rate",
+                 "clamped_rate", "corner_rate", "weak_rate"):
+        assert np.isfinite(float(metrics[name])), name
+    assert float(metrics["grad_finite"]) == 1.0
+    before_actor, before_critic = apg.split_params(runner.net_params)
+    after_actor, after_critic = apg.split_params(state.net_params)
+    moved = lambda a, b: any(not np.array_equal(x, y) for x, y in
+                             zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+    assert moved(before_actor["actor"], after_actor["actor"])
+    assert moved(before_critic, after_critic)
+    # log_std takes no part in the deterministic policy: untouched.
+    np.testing.assert_array_equal(before_actor["log_std"], after_actor["log_std"])
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("apg")
+    runner, rows = train.train(CONFIG, SCENARIO, run_dir, progress=False)
+    return run_dir, runner, rows
+
+
+def test_resume_is_bit_identical(straight, tmp_path):
+    _, runner, rows = straight
+    train.train(dataclasses.replace(CONFIG, updates=2), SCENARIO, tmp_path, progress=False)
+    resumed, _ = train.train(CONFIG, SCENARIO, tmp_path, resume=True, progress=False)
+    for a, b in zip(jax.tree.leaves(runner), jax.tree.leaves(resumed), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert checkpoint.available_steps(checkpoint.manager(tmp_path, create=False)) == [2, 4]
+    assert rows[-1]["env_steps"] == 4 * APG.num_envs * APG.horizon
+
+
+DEGENERATE = {  # positions [2, 2], obstacle [1, 2] (cf. tests/test_degenerate.py)
+    "touching_obstacle": ([[-0.65, 0.0], [0.8, -0.3]], [[0.0, 0.0]]),
+    "touching_agent": ([[0.0, 0.6], [0.3, 0.6]], [[0.0, -1.0]]),
+    "inside_obstacle": ([[0.1, 0.0], [0.8, -0.3]], [[0.0, 0.0]]),
+    "coincident_agents": ([[0.5, 0.5], [0.5, 0.5]], [[-1.0, -1.0]]),
+    "at_goal": ([[0.8, 0.3], [0.0, 1.0]], [[0.0, 0.0]]),  # agent 0 on its goal
+}
+
+
+def test_gradients_are_finite_on_degenerate_states():
+    """Every case at once, one environment each, one compiled gradient: a NaN or inf from
+    any one of them would make the summed loss and its gradient so."""
+    params = env.make_env_params(SCENARIO)
+    config = dataclasses.replace(APG, num_envs=len(DEGENERATE), critic_minibatches=1)
+    runner = apg.init_apg_runner(jax.random.PRNGKey(0), params, config, POLICY)
+    states = [make_state(params, p, SCENARIO.goals, o) for p, o in DEGENERATE.values()]
+    runner = runner.replace(env_state=jax.tree.map(lambda *x: jnp.stack(x), *states))
+    actor, critic = apg.split_params(runner.net_params)
+    (loss, aux), grads = jax.jit(jax.value_and_grad(lambda a: apg._window(
+        a, critic, runner, params, config, POLICY, jax.random.PRNGKey(1)), has_aux=True))(
+        actor)
+    assert np.isfinite(float(loss))
+    for leaf in jax.tree.leaves(grads):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    # The logged rates see these cases: overlaps clamp alpha(h), at_goal agents are frozen.
+    rates = apg.informativeness(aux["records"], params)
+    assert float(rates["clamped_rate"]) > 0 and float(rates["frozen_rate"]) > 0
+
+
+def _qp(g, h, goal):
+    goal = jnp.asarray(goal, jnp.float32)
+    return qp.CLFCBFQP(clf_a=-2.0 * goal, clf_b=-jnp.sum(goal**2),
+                       cbf_g=jnp.asarray(g, jnp.float32), cbf_h=jnp.asarray(h, jnp.float32),
+                       cbf_mask=jnp.ones(len(h), bool), u_max=jnp.float32(0.5),
+                       xi=jnp.float32(10.0))
+
+
+def test_degenerate_active_sets_by_hand():
+    """Goal far to the north-east: u* is the box corner (0.5, 0.5). A CBF row
+    u_x + u_y <= 1 through that corner makes three tight polygon rows, one of them (at
+    least) with a zero multiplier; moved away (<= 3) it is slack; a row u_x <= 0.2 alone
+    with the goal due east is a regular active set."""
+    solver = SolverConfig()
+    corner, weak = apg.degenerate_active_set(_qp([[1.0, 1.0]], [1.0], [5.0, 5.0]), solver)
+    assert bool(corner) and bool(weak)
+    corner, weak = apg.degenerate_active_set(_qp([[1.0, 1.0]], [3.0], [5.0, 5.0]), solver)
+    assert not bool(corner) and not bool(weak)
+    problem = _qp([[1.0, 0.0]], [0.2], [5.0, 0.0])
+    np.testing.assert_allclose(qp.solve(problem, solver).u, [0.2, 0.0], atol=1e-6)
+    corner, weak = apg.degenerate_active_set(problem, solver)
+    assert not bool(corner) and not bool(weak)
+
+
+def test_cli_maps_algo_flags():
+    parser = train_cli.build_parser()
+    args = parser.parse_args(["--scenario", "poc", "--out", "x", "--algo", "apg",
+                              "--horizon", "16", "--num-envs", "64"])
+    config = train_cli.config_from_args(args, TrainConfig())
+    assert config.algo == "apg" and config.apg.horizon == 16 and config.apg.num_envs == 64
+    assert config.ppo.num_envs == TrainConfig().ppo.num_envs
+    assert config.env_steps_per_update == 64 * 16
+    assert train_cli.main(["--scenario", "poc", "--out", "x", "--horizon", "16"]) == 2
