@@ -138,7 +138,7 @@ def test_gradients_are_finite_on_degenerate_states():
     for leaf in jax.tree.leaves(grads):
         assert np.all(np.isfinite(np.asarray(leaf)))
     # The logged rates see these cases: overlaps clamp alpha(h), at_goal agents are frozen.
-    rates = apg.informativeness(aux["records"], params)
+    rates = jax.jit(apg.informativeness)(aux["records"], params)
     assert float(rates["clamped_rate"]) > 0 and float(rates["frozen_rate"]) > 0
 
 
@@ -156,13 +156,15 @@ def test_degenerate_active_sets_by_hand():
     least) with a zero multiplier; moved away (<= 3) it is slack; a row u_x <= 0.2 alone
     with the goal due east is a regular active set."""
     solver = SolverConfig()
-    corner, weak = apg.degenerate_active_set(_qp([[1.0, 1.0]], [1.0], [5.0, 5.0]), solver)
+    flags = jax.jit(lambda p: apg.degenerate_active_set(p, solver))
+    corner, weak = flags(_qp([[1.0, 1.0]], [1.0], [5.0, 5.0]))
     assert bool(corner) and bool(weak)
-    corner, weak = apg.degenerate_active_set(_qp([[1.0, 1.0]], [3.0], [5.0, 5.0]), solver)
+    corner, weak = flags(_qp([[1.0, 1.0]], [3.0], [5.0, 5.0]))
     assert not bool(corner) and not bool(weak)
     problem = _qp([[1.0, 0.0]], [0.2], [5.0, 0.0])
-    np.testing.assert_allclose(qp.solve(problem, solver).u, [0.2, 0.0], atol=1e-6)
-    corner, weak = apg.degenerate_active_set(problem, solver)
+    np.testing.assert_allclose(jax.jit(lambda p: qp.solve(p, solver).u)(problem), [0.2, 0.0],
+                               atol=1e-6)
+    corner, weak = flags(problem)
     assert not bool(corner) and not bool(weak)
 
 

@@ -79,8 +79,8 @@ def test_capped_rows_equal_all_rows_when_nothing_is_dropped():
     forced = base.replace(tables=TableSpec(agent_rows=n - 1, obstacle_rows=m))
     state = env.reset(jax.random.PRNGKey(3), base)
     theta = jnp.broadcast_to(THETA, (n, 4))
-    all_rows = controller.agent_problems(state, theta, base)
-    cap_rows = controller.agent_problems(state, theta, forced)
+    problems = jax.jit(controller.agent_problems)
+    all_rows, cap_rows = problems(state, theta, base), problems(state, theta, forced)
     assert cap_rows.cbf_g.shape[1] == n - 1 + m < all_rows.cbf_g.shape[1]
     for i in range(n):
         for field in ("cbf_g", "cbf_h"):

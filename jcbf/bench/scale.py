@@ -85,7 +85,8 @@ def _steps(params, policy, steps: int):
 def _measure(params, policy, envs: int, steps: int, repeats: int) -> dict:
     """Time `steps` steps of `envs` environments in one scan (vmapped when envs > 1); the
     flops and temporaries of ONE step come from a program of one step (XLA's cost
-    analysis counts a loop body once, whatever its trip count)."""
+    analysis counts a loop body once, whatever its trip count). steps = 1 times that
+    one-step program itself (one compile instead of two: the --quick smoke test)."""
     run, step = _steps(params, policy, steps), _one_step(params, policy)
     keys = jax.random.split(jax.random.PRNGKey(0), envs)
     states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
@@ -94,8 +95,11 @@ def _measure(params, policy, envs: int, steps: int, repeats: int) -> dict:
     else:
         run, step = jax.vmap(run), jax.vmap(step)
         args, one_args = (keys,), (states, keys)
-    compiled, compile_s = aot(run, args)
-    one, _ = aot(step, one_args)
+    one, one_compile_s = aot(step, one_args)
+    if steps == 1:
+        compiled, compile_s, args = one, one_compile_s, one_args
+    else:
+        compiled, compile_s = aot(run, args)
     figures = cost_figures(one)
     memory = one.memory_analysis()
     timing, _ = time_compiled(compiled, args, repeats)

@@ -180,7 +180,7 @@ def _batch_list(text: str) -> tuple[tuple[int, int], ...]:
 def run_scale(args: argparse.Namespace) -> int:
     _check_json(args.json)
     if args.quick:
-        report = bench_scale((16, 32), ((2, 16),), steps=3, episode_agents=32,
+        report = bench_scale((16, 32), ((2, 16),), steps=1, episode_agents=32,
                              episode_steps=5, repeats=1)
     else:
         report = bench_scale(_int_list(args.agents, "agents"), _batch_list(args.batches),
