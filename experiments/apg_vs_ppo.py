@@ -226,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=20, help="held-out test seeds 0..S-1")
     parser.add_argument("--horizons", default="4,8,16,32,64")
     parser.add_argument("--out", default="results/apg")
+    parser.add_argument("--gradients", choices=("also", "only", "skip"), default="also",
+                        help="the gradient norm against H: with the comparison (also), "
+                             "alone (only: it needs no quiet machine, the timings do) or not")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
     names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
@@ -250,16 +253,18 @@ def main(argv: list[str] | None = None) -> int:
     results = {"test_seeds": scale["test_seeds"], "train_seeds": list(scale["train_seeds"]),
                "ppo": dataclasses.asdict(scale["ppo"]), "apg": dataclasses.asdict(scale["apg"]),
                "scenarios": {}}
-    for name in names:
+    for name in names if args.gradients != "only" else ():
         results["scenarios"][name] = one_scenario(name, args, scale, out)
         plot(name, results["scenarios"][name], out / f"{name}_curves.png")
         write_json(out / "results.json", results, "results.json")
         write_text(out / "table.md", table(results), "table.md")
-    ex.log("gradient norm against the horizon (poc, initialisation) ...")
-    results["gradient_norms"] = gradient_norms(names[0], scale["horizons"],
-                                               draws=2 if args.quick else 8,
-                                               num_envs=4 if args.quick else 64)
-    write_json(out / "results.json", results, "results.json")
+    if args.gradients != "skip":
+        ex.log(f"gradient norm against the horizon ({names[0]}, initialisation) ...")
+        results["gradient_norms"] = gradient_norms(names[0], scale["horizons"],
+                                                   draws=2 if args.quick else 8,
+                                                   num_envs=4 if args.quick else 64)
+        write_json(out / ("gradients.json" if args.gradients == "only" else "results.json"),
+                   results, "results.json")
     write_text(out / "table.md", table(results), "table.md")
     print(table(results))
     return 0

@@ -57,7 +57,8 @@ ROWS = (8, 4)  # K_a, K_o of the test QPs
 SIZES = (8, 32, 128, 512, 1024)
 AGGREGATIONS = ("sum", "mean")
 METRICS = ("reach_rate", "safety_rate", "deep_collision_steps", "truncated_rate",
-           "uncertified_rate", "unsolved_rate", "min_clearance", "length")
+           "uncertified_rate", "unsolved_rate", "unchecked_rate", "overflow_steps",
+           "min_clearance", "length")
 QUICK = {"updates": 2, "sizes": (8, 16), "seeds": 2, "grid": (2, 2), "max_steps": 20,
          "train_seeds": (0,), "ppo": PPOConfig(num_envs=16, num_steps=8, epochs=1,
                                                minibatches=2)}

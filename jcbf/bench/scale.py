@@ -69,17 +69,34 @@ def _one_step(params, policy):
 
 
 def _steps(params, policy, steps: int):
-    """A function key -> final positions [N, 2] of `steps` steps (no auto-reset: a done
-    episode keeps stepping, which costs the same)."""
+    """A function (state, key) -> final positions [N, 2] of `steps` steps from `state`
+    (no auto-reset: a done episode keeps stepping, which costs the same)."""
     step = _one_step(params, policy)
 
-    def run(key):
-        state = env.reset(key, params)
+    def run(state, key):
         state, _ = jax.lax.scan(lambda s, k: (step(s, k), None), state,
                                 jax.random.split(key, steps))
         return state.positions
 
     return run
+
+
+def _initial_states(params, envs: int):
+    """E initial states: the layout translated by a different random offset (up to 1 m,
+    inside the cell grid's margin) per environment. The layouts are unperturbed, so
+    without the offsets every environment would start from the same state and, the
+    fixed CBF ignoring its keys, ``vmap`` would compute one environment and broadcast
+    it; a translation leaves the work unchanged."""
+    state = env.reset(jax.random.PRNGKey(0), params)
+    offsets = jax.random.uniform(jax.random.PRNGKey(1), (envs, 1, 2), minval=-1.0,
+                                 maxval=1.0)
+    move = lambda x: x[None] + offsets
+    return state.replace(
+        positions=move(state.positions), goals=move(state.goals),
+        starts=move(state.starts), obstacles=move(state.obstacles),
+        velocities=jnp.broadcast_to(state.velocities, (envs, *state.velocities.shape)),
+        reached=jnp.broadcast_to(state.reached, (envs, *state.reached.shape)),
+        t=jnp.broadcast_to(state.t, (envs,)), done=jnp.broadcast_to(state.done, (envs,)))
 
 
 def _measure(params, policy, envs: int, steps: int, repeats: int) -> dict:
@@ -89,15 +106,15 @@ def _measure(params, policy, envs: int, steps: int, repeats: int) -> dict:
     one-step program itself (one compile instead of two: the --quick smoke test)."""
     run, step = _steps(params, policy, steps), _one_step(params, policy)
     keys = jax.random.split(jax.random.PRNGKey(0), envs)
-    states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+    states = _initial_states(params, envs)
     if envs == 1:
-        args, one_args = (keys[0],), (jax.tree.map(lambda x: x[0], states), keys[0])
+        args = (jax.tree.map(lambda x: x[0], states), keys[0])
     else:
         run, step = jax.vmap(run), jax.vmap(step)
-        args, one_args = (keys,), (states, keys)
-    one, one_compile_s = aot(step, one_args)
+        args = (states, keys)
+    one, one_compile_s = aot(step, args)
     if steps == 1:
-        compiled, compile_s, args = one, one_compile_s, one_args
+        compiled, compile_s = one, one_compile_s
     else:
         compiled, compile_s = aot(run, args)
     figures = cost_figures(one)
