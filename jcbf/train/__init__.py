@@ -1,16 +1,20 @@
-"""Training: PPO of the GNN CBF-tuning policy, one compiled update, a thin host loop.
+"""Training: PPO (default) or APG of the GNN CBF-tuning policy, one compiled update, a
+thin host loop.
 
 * :mod:`~jcbf.train.state`: RunnerState, Transition, episode statistics, the optimiser;
 * :mod:`~jcbf.train.collect`: experience collection with auto-reset;
 * :mod:`~jcbf.train.losses`: GAE and the clipped PPO losses (pure functions);
 * :mod:`~jcbf.train.update`: the one jitted update, compiled ahead of time;
+* :mod:`~jcbf.train.apg`: analytic policy gradients through env.step and the QP
+  (``TrainConfig.algo = "apg"``), its update compiled the same way;
 * :mod:`~jcbf.train.sharding`: the environment axis over devices;
 * :mod:`~jcbf.train.checkpoint`: orbax checkpoints with a damaged-checkpoint fallback;
 * :mod:`~jcbf.train.logging`: metrics.csv and TensorBoard;
 * :mod:`~jcbf.train.run_folder`: the run folder's files; reading a run back;
 * :mod:`~jcbf.train.loop`: the host loop, :func:`train`.
 
-Configs: :class:`jcbf.config.PPOConfig`, :class:`jcbf.config.TrainConfig`.
+Configs: :class:`jcbf.config.PPOConfig`, :class:`jcbf.config.APGConfig`,
+:class:`jcbf.config.TrainConfig`.
 """
 
 from jcbf.train.collect import collect, episode_summary
