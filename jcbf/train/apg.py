@@ -32,8 +32,6 @@ agent-steps; see README "Training through the QP"):
 
 from __future__ import annotations
 
-import time
-
 import jax
 import jax.numpy as jnp
 import optax
@@ -45,6 +43,7 @@ from jcbf.model import env, qp
 from jcbf.train.collect import episode_summary, restart_done, track_episodes
 from jcbf.train.losses import compute_gae
 from jcbf.train.state import RunnerState, zero_stats
+from jcbf.train.update import compile_cached
 
 # Top-level parameter groups of jcbf.policies.gnn.ActorCritic.
 ACTOR_KEYS = ("actor", "actor_mean", "log_std")
@@ -243,20 +242,8 @@ def apg_update(runner: RunnerState, env_params: env.EnvParams, config: APGConfig
 
 compiled_apg_update = jax.jit(apg_update, static_argnames=("config", "policy_config"))
 
-_EXECUTABLES: dict = {}
-
-
 def compile_apg_update(runner: RunnerState, env_params: env.EnvParams, config: APGConfig,
                        policy_config: PolicyConfig):
-    """(executable, compile seconds), ahead of time and cached per process, as
-    :func:`jcbf.train.update.compile_update` does for PPO."""
-    spec = lambda tree: (jax.tree.structure(tree), tuple(
-        (x.shape, x.dtype, getattr(x, "weak_type", False), getattr(x, "sharding", None))
-        for x in jax.tree.leaves(tree)))
-    cache_key = (spec(runner), spec(env_params), config, policy_config)
-    if cache_key in _EXECUTABLES:
-        return _EXECUTABLES[cache_key], 0.0
-    t0 = time.perf_counter()
-    executable = compiled_apg_update.lower(runner, env_params, config, policy_config).compile()
-    _EXECUTABLES[cache_key] = executable
-    return executable, time.perf_counter() - t0
+    """(executable, compile seconds), ahead of time and cached per process, as PPO's
+    (:func:`jcbf.train.update.compile_cached`)."""
+    return compile_cached(compiled_apg_update, runner, env_params, config, policy_config)

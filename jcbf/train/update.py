@@ -97,7 +97,16 @@ _EXECUTABLES: dict = {}
 
 def compile_update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
                    policy_config: PolicyConfig):
-    """(executable, compile seconds) of the update for these shapes, shardings and configs.
+    """(executable, compile seconds) of the PPO update for these shapes, shardings and
+    configs (:func:`compile_cached`)."""
+    return compile_cached(compiled_update, runner, env_params, ppo_config, policy_config)
+
+
+def compile_cached(jitted, runner: RunnerState, env_params: env.EnvParams, algo_config,
+                   policy_config: PolicyConfig):
+    """(executable, compile seconds) of a jitted update ``(runner, env_params,
+    algo_config, policy_config)`` (the last two static): PPO's here, APG's in
+    :mod:`jcbf.train.apg`.
 
     Ahead-of-time compiled, so a call with anything else (a changed dtype, a weak type,
     another sharding) is an error rather than a silent retrace. Executables are cached
@@ -106,10 +115,10 @@ def compile_update(runner: RunnerState, env_params: env.EnvParams, ppo_config: P
     spec = lambda tree: (jax.tree.structure(tree), tuple(
         (x.shape, x.dtype, getattr(x, "weak_type", False), getattr(x, "sharding", None))
         for x in jax.tree.leaves(tree)))
-    cache_key = (spec(runner), spec(env_params), ppo_config, policy_config)
+    cache_key = (jitted, spec(runner), spec(env_params), algo_config, policy_config)
     if cache_key in _EXECUTABLES:
         return _EXECUTABLES[cache_key], 0.0
     t0 = time.perf_counter()
-    executable = compiled_update.lower(runner, env_params, ppo_config, policy_config).compile()
+    executable = jitted.lower(runner, env_params, algo_config, policy_config).compile()
     _EXECUTABLES[cache_key] = executable
     return executable, time.perf_counter() - t0
