@@ -16,103 +16,51 @@ and dual solutions, so that gradients come from one place, the active-set KKT sy
 Status codes: ``SOLVED`` (``u`` is the optimum), ``INFEASIBLE`` (the CBF rows and the box
 have no common point), ``UNCONVERGED`` (the iterative solver stopped without an answer;
 its iterate is *not* a solution).
+
+This package only re-exports; the code lives in its modules, which import downward only
+(no import cycle; ``tests/test_import_cycles.py`` checks it):
+
+* :mod:`~jcbf.model.qp.problem`: the status codes, :class:`CLFCBFQP`, :class:`QPSolution`
+  and :func:`inequality_form` (imports nothing else of the package);
+* :mod:`~jcbf.model.qp.kkt`: the active-set KKT algebra (polishing, gradients);
+* :mod:`~jcbf.model.qp.exact`, :mod:`~jcbf.model.qp.osqp`: the two solvers of the
+  inequality form (import ``problem`` and ``kkt``; ``osqp``, hence jaxopt, is imported on
+  first use of that solver);
+* :mod:`~jcbf.model.qp.dispatch`: :func:`solve` and :func:`solve_inequality_form`, which
+  pick the solver named by :class:`jcbf.config.SolverConfig`.
+
+Import from the package (``from jcbf.model import qp``; ``qp.solve``, ``qp.SOLVED``);
+modules inside it import from :mod:`jcbf.model.qp.problem`, never from the package.
 """
 
 from __future__ import annotations
 
-import jax
-import jax.numpy as jnp
-from flax import struct
+from jcbf.model.qp import dispatch, exact, kkt, problem
+from jcbf.model.qp.dispatch import solve, solve_inequality_form
+from jcbf.model.qp.problem import (
+    CLFCBFQP,
+    INFEASIBLE,
+    NUM_BOX_ROWS,
+    SOLVED,
+    STATUS_NAMES,
+    UNCONVERGED,
+    QPSolution,
+    inequality_form,
+)
 
-from jcbf.config import SolverConfig
-
-SOLVED = 0
-INFEASIBLE = 1
-UNCONVERGED = 2
-STATUS_NAMES = ("solved", "infeasible", "unconverged")
-
-NUM_BOX_ROWS = 4
-
-
-@struct.dataclass
-class CLFCBFQP:
-    """One agent's QP. Shapes: clf_a [2], clf_b [], cbf_g [K, 2], cbf_h [K], cbf_mask [K]."""
-
-    clf_a: jax.Array
-    clf_b: jax.Array
-    cbf_g: jax.Array
-    cbf_h: jax.Array
-    cbf_mask: jax.Array
-    u_max: jax.Array
-    xi: jax.Array
-
-    @property
-    def num_cbf_rows(self) -> int:
-        return self.cbf_g.shape[-2]
-
-
-@struct.dataclass
-class QPSolution:
-    """Solution of one QP: u [2] (m/s), delta [], status [] int32, multipliers [R].
-
-    ``u`` and ``delta`` are zero unless ``status == SOLVED``. ``multipliers`` are the
-    Lagrange multipliers of the rows of :func:`inequality_form` (CLF, CBF..., box).
-    """
-
-    u: jax.Array
-    delta: jax.Array
-    status: jax.Array
-    multipliers: jax.Array
-
-    @property
-    def feasible(self) -> jax.Array:
-        return self.status == SOLVED
-
-
-def inequality_form(qp: CLFCBFQP):
-    """The QP as ``min 0.5 x^T diag(q) x  s.t.  A x <= b`` on the rows where ``mask``.
-
-    Returns q [3], A [R, 3], b [R], mask [R] bool with R = 1 + K + 4, rows ordered CLF,
-    CBF rows, box (+u_x, -u_x, +u_y, -u_y). Masked-out rows are zeroed (A = 0, b = 1), so
-    they are satisfied by every x and carry no gradient.
-    """
-    dtype = qp.cbf_g.dtype
-    k = qp.num_cbf_rows
-    q = jnp.stack([2.0, 2.0, 2.0 * qp.xi]).astype(dtype)
-    clf_row = jnp.concatenate([qp.clf_a, -jnp.ones((1,), dtype)])
-    cbf_rows = jnp.concatenate([qp.cbf_g, jnp.zeros((k, 1), dtype)], axis=1)
-    box_rows = jnp.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], dtype)
-    a = jnp.concatenate([clf_row[None], cbf_rows, box_rows], axis=0)
-    b = jnp.concatenate([qp.clf_b[None], qp.cbf_h, jnp.broadcast_to(qp.u_max, (NUM_BOX_ROWS,))])
-    mask = jnp.concatenate(
-        [jnp.ones((1,), bool), qp.cbf_mask, jnp.ones((NUM_BOX_ROWS,), bool)]
-    )
-    a = jnp.where(mask[:, None], a, 0.0)
-    b = jnp.where(mask, b, 1.0)
-    return q, a, b.astype(dtype), mask
-
-
-def solve_inequality_form(q, a, b, mask, solver: SolverConfig):
-    """Dispatch the inequality form to the named solver: (x [3], lam [R], status).
-
-    Masked-out rows are zeroed here, once for every solver, so that whatever they hold
-    cannot reach a solver's iterations (decentralisation depends on it).
-    """
-    a = jnp.where(mask[:, None], a, 0.0)
-    b = jnp.where(mask, b, 1.0)
-    if solver.name == "osqp":
-        from jcbf.model.qp import osqp as backend
-    elif solver.name == "exact":
-        from jcbf.model.qp import exact as backend
-    else:  # SolverConfig validates names; this guards hand-built configs.
-        raise ValueError(f"unknown solver {solver.name!r}")
-    return backend.solve_inequality_form(q, a, b, mask, solver)
-
-
-def solve(qp: CLFCBFQP, solver: SolverConfig = SolverConfig()) -> QPSolution:
-    """Solve one QP with the named solver; differentiable in every field of `qp`."""
-    q, a, b, mask = inequality_form(qp)
-    x, lam, status = solve_inequality_form(q, a, b, mask, solver)
-    solved = status == SOLVED
-    x = jnp.where(solved, x, 0.0)
-    return QPSolution(u=x[:2], delta=x[2], status=status, multipliers=lam)
+__all__ = [
+    "CLFCBFQP",
+    "INFEASIBLE",
+    "NUM_BOX_ROWS",
+    "SOLVED",
+    "STATUS_NAMES",
+    "UNCONVERGED",
+    "QPSolution",
+    "dispatch",
+    "exact",
+    "inequality_form",
+    "kkt",
+    "problem",
+    "solve",
+    "solve_inequality_form",
+]

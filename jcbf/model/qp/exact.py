@@ -48,7 +48,8 @@ import jax
 import jax.numpy as jnp
 
 from jcbf.config import SolverConfig
-from jcbf.model.qp import INFEASIBLE, NUM_BOX_ROWS, SOLVED, kkt
+from jcbf.model.qp import kkt
+from jcbf.model.qp.problem import INFEASIBLE, NUM_BOX_ROWS, SOLVED
 
 # Tolerances in units of the dtype's machine epsilon, so that float64 calls get tight ones.
 # A candidate is feasible if it violates no unit-normalised row by more than

@@ -24,7 +24,8 @@ import jax.numpy as jnp
 from jaxopt import BoxOSQP
 
 from jcbf.config import SolverConfig
-from jcbf.model.qp import INFEASIBLE, SOLVED, UNCONVERGED, kkt
+from jcbf.model.qp import kkt
+from jcbf.model.qp.problem import INFEASIBLE, SOLVED, UNCONVERGED
 
 # A normalised CBF row satisfies |g . u| <= ||u||_2 <= sqrt(2) u_max inside the box, so a
 # right-hand side above this multiple of u_max is redundant and is clipped to it; one far
