@@ -20,7 +20,7 @@ import math
 from typing import Any
 
 from jcbf.common.errors import InputError
-from jcbf.common.validate import check_int, check_seed
+from jcbf.common.validate import check_int, check_number, check_seed
 
 # CBF parameter ranges (DESIGN 1): zeta in [0.1, 10], eta in [1, 2].
 ZETA_RANGE = (0.1, 10.0)
@@ -44,6 +44,14 @@ OBJECTIVES = ("team", "individual")
 # Training algorithms (TrainConfig.algo): PPO (the paper's RL) or analytic policy
 # gradients through the differentiable environment and QP (jcbf.train.apg).
 ALGOS = ("ppo", "apg")
+
+
+def _check_number(name: str, value: Any, minimum: float, inclusive: bool = True) -> None:
+    """:func:`~jcbf.common.validate.check_number` for a field, which keeps its value as
+    given: so a string, which check_number would parse, is refused too."""
+    if isinstance(value, str):
+        raise InputError.for_field(name, f"must be a number, got {value!r}")
+    check_number(name, value, minimum, inclusive)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,21 +123,13 @@ class ControllerConfig:
                 "neighbour_backend",
                 f"must be one of {NEIGHBOUR_BACKENDS}, got {self.neighbour_backend!r}")
         for name in ("dt", "u_max", "sigma", "xi", "eps", "goal_tol"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise InputError.for_field(name,
-                                           f"must be a positive finite number, got {value}")
-        if not (math.isfinite(self.beta) and self.beta >= 0):
-            raise InputError.for_field(
-                "beta", f"must be a non-negative finite number, got {self.beta}")
+            _check_number(name, getattr(self, name), 0.0, inclusive=False)
+        _check_number("beta", self.beta, 0.0)
         if self.neighbour_model not in NEIGHBOUR_MODELS:
-            raise InputError.for_field("neighbour_model",
-                                       f"must be one of {NEIGHBOUR_MODELS}, "
-                             f"got {self.neighbour_model!r}")
-        if not (math.isfinite(self.collision_penalty) and self.collision_penalty >= 0):
-            raise InputError.for_field("collision_penalty",
-                                       "must be a non-negative finite number, "
-                             f"got {self.collision_penalty}")
+            raise InputError.for_field(
+                "neighbour_model",
+                f"must be one of {NEIGHBOUR_MODELS}, got {self.neighbour_model!r}")
+        _check_number("collision_penalty", self.collision_penalty, 0.0)
 
 
 DROP_FALLBACKS = ("zero_velocity", "reciprocal")
@@ -165,9 +165,7 @@ class PerceptionConfig:
                                                and math.isfinite(value) and value >= 0):
                 raise InputError.for_field(
                     name, f"must be a non-negative finite number, got {value!r}")
-        if isinstance(self.delay, bool) or not isinstance(self.delay, int) or self.delay < 0:
-            raise InputError.for_field("delay", f"must be an int >= 0 (steps), got "
-                                       f"{self.delay!r}")
+        check_int("delay", self.delay, 0)
         if isinstance(self.drop, bool) or not (isinstance(self.drop, int | float)
                                                and 0.0 <= self.drop <= 1.0):
             raise InputError.for_field("drop", f"must be a probability in [0, 1], got "
@@ -186,10 +184,6 @@ class PerceptionConfig:
 AGENT_EDGE_FEATURES = (6, 4)
 OBSTACLE_EDGE_FEATURES = (4, 2)
 EGO_FEATURES = (5, 0)
-
-
-def _positive_int(name: str, value: Any) -> None:
-    check_int(name, value, 1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,15 +212,15 @@ class PolicyConfig:
         if self.aggregation not in AGGREGATIONS:
             raise InputError.for_field(
                 "aggregation", f"must be one of {AGGREGATIONS}, got {self.aggregation!r}")
-        _positive_int("hidden", self.hidden)
-        _positive_int("layers", self.layers)
+        check_int("hidden", self.hidden, 1)
+        check_int("layers", self.layers, 1)
         if not isinstance(self.ego_features, bool):
             raise InputError.for_field("ego_features",
                                        f"must be a bool, got {self.ego_features!r}")
         for name in ("max_agent_neighbours", "max_obstacle_neighbours"):
             value = getattr(self, name)
             if value is not None:
-                _positive_int(name, value)
+                check_int(name, value, 1)
         value = self.init_log_std
         if isinstance(value, bool) or not isinstance(value, (int, float)) \
                 or not math.isfinite(value):
@@ -238,7 +232,6 @@ class PolicyConfig:
         """(agent-edge, obstacle-edge, ego) feature sizes of this variant."""
         v = 0 if self.ego_features else 1
         return AGENT_EDGE_FEATURES[v], OBSTACLE_EDGE_FEATURES[v], EGO_FEATURES[v]
-
 
 
 @dataclasses.dataclass(frozen=True)
@@ -284,8 +277,7 @@ class PPOConfig:
             raise InputError.for_field("bootstrap_truncation",
                                        f"must be a bool, got {self.bootstrap_truncation!r}")
         for name in ("num_envs", "num_steps", "epochs", "minibatches"):
-            value = getattr(self, name)
-            check_int(name, value, 1)
+            check_int(name, getattr(self, name), 1)
         if (self.num_envs * self.num_steps) % self.minibatches:
             raise InputError.for_field(
                 "minibatches", f"({self.minibatches}) must divide num_envs * num_steps "
@@ -295,16 +287,9 @@ class PPOConfig:
             if not (math.isfinite(value) and lo <= value <= hi):
                 raise InputError.for_field(name, f"must be in [{lo}, {hi}], got {value}")
         for name in ("clip_eps", "learning_rate", "max_grad_norm", "reward_scale"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise InputError.for_field(name,
-                                           f"must be a positive finite number, got {value}")
+            _check_number(name, getattr(self, name), 0.0, inclusive=False)
         for name in ("vf_coef", "ent_coef"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise InputError.for_field(
-                    name, f"must be a non-negative finite number, got {value}")
-
+            _check_number(name, getattr(self, name), 0.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -346,10 +331,7 @@ class APGConfig:
                 raise InputError.for_field(name, f"must be in [0, 1], got {value}")
         for name in ("learning_rate", "max_grad_norm", "critic_learning_rate",
                      "critic_max_grad_norm", "reward_scale"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise InputError.for_field(name,
-                                           f"must be a positive finite number, got {value}")
+            _check_number(name, getattr(self, name), 0.0, inclusive=False)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,6 +17,7 @@ from conftest import make_params, make_scenario, make_state
 from flax.traverse_util import flatten_dict
 
 from jcbf import policies as policy
+from jcbf.common.errors import InputError
 from jcbf.config import AGGREGATIONS, PolicyConfig, TrainConfig
 from jcbf.model.graph import Edges
 from jcbf.policies import gnn
@@ -349,5 +350,5 @@ def test_train_flag_sets_the_aggregation():
         assert config_from_args(args, TrainConfig()).policy.aggregation == a
     args = parser.parse_args(["--out", "run"])
     assert config_from_args(args, TrainConfig()).policy == TrainConfig().policy
-    with pytest.raises(SystemExit):
+    with pytest.raises(InputError, match="argument --aggregation: invalid choice"):
         parser.parse_args(["--out", "run", "--aggregation", "max"])

@@ -7,7 +7,10 @@ One table for all of them (the per-module tests check more of each message).
 from __future__ import annotations
 
 import json
+import runpy
 import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -18,6 +21,7 @@ from jcbf.cli import evaluate, plot, rollout, sweep, train
 from jcbf.config import dump_config
 from jcbf.train import checkpoint
 
+REPO = Path(__file__).resolve().parents[1]
 UNWRITABLE = "/proc/jcbf-cannot-write-here"
 
 
@@ -217,6 +221,94 @@ def test_bad_input_is_one_line_exit_2(cli, argv, needle, files, tmp_path, capsys
 def test_the_table_is_large_enough():
     assert len(CASES) >= 30
     assert {c[1] for c in CASES} >= {rollout.main, sweep.main, train.main, evaluate.main}
+
+
+# Usage errors (argparse's: an unknown flag, a typed flag's bad value, a missing flag) of
+# every `python -m jcbf.X` and of an experiment script, through the real __main__ shim
+# (run in-process: each is parsed before any work, and a fresh interpreter costs seconds).
+# Each first argv is just --bogus (whatever argparse says first, in one line); the others
+# give the required flags, so that the message names the bad flag.
+USAGE_CASES = [
+    # (program: a jcbf package or experiments/<name>.py, argv, text the message contains)
+    ("train", ["--bogus"], "required: --out"),
+    ("train", ["--out", "OUT", "--bogus"], "unrecognized arguments: --bogus"),
+    ("train", ["--out", "OUT", "--updates", "abc"],
+     "argument --updates: invalid int value: 'abc'"),
+    ("evaluate", ["--bogus"], "required: --out"),
+    ("evaluate", ["--scenario", "poc", "--out", "OUT", "--bogus"],
+     "unrecognized arguments: --bogus"),
+    ("evaluate", ["--scenario", "poc", "--out", "OUT", "--episodes", "1.5"],
+     "argument --episodes: invalid int value: '1.5'"),
+    ("rollout", ["--bogus"], "required: --out"),
+    ("rollout", ["--scenario", "poc", "--out", "OUT", "--bogus"],
+     "unrecognized arguments: --bogus"),
+    ("rollout", ["--scenario", "poc", "--out", "OUT", "--zeta", "abc"],
+     "argument --zeta: invalid float value: 'abc'"),
+    ("sweep", ["--bogus"], "required: --out"),
+    ("sweep", ["--scenario", "poc", "--out", "OUT", "--bogus"],
+     "unrecognized arguments: --bogus"),
+    ("sweep", ["--scenario", "poc", "--out", "OUT", "--seeds", "x"],
+     "argument --seeds: invalid int value: 'x'"),
+    ("bench", ["--bogus"], "COMMAND"),
+    ("bench", ["qp", "--bogus"], "unrecognized arguments: --bogus"),
+    ("bench", ["qp", "--repeats", "x"], "argument --repeats: invalid int value: 'x'"),
+    ("plot", ["--bogus"], "unrecognized arguments: --bogus"),
+    ("plot", ["--stride", "x"], "argument --stride: invalid int value: 'x'"),
+    ("export", ["--bogus"], "required: --out"),
+    ("export", ["--fixed", "1", "1", "1", "1", "--out", "OUT", "--bogus"],
+     "unrecognized arguments: --bogus"),
+    ("export", ["--fixed", "1", "1", "1", "x", "--out", "OUT"],
+     "argument --fixed: invalid float value: 'x'"),
+    ("robot", ["--bogus"], "COMMAND"),
+    ("robot", ["serve", "--controller", "OUT", "--bogus"], "unrecognized arguments: --bogus"),
+    ("robot", ["serve", "--controller", "OUT", "--step", "x"],
+     "argument --step: invalid int value: 'x'"),
+    ("experiments/poc.py", ["--bogus"], "unrecognized arguments: --bogus"),
+    ("experiments/poc.py", ["--seeds", "x"], "argument --seeds: invalid int value: 'x'"),
+]
+
+
+@pytest.mark.parametrize("program, argv, needle", USAGE_CASES,
+                         ids=[f"{c[0]}-{i}" for i, c in enumerate(USAGE_CASES)])
+def test_usage_error_is_one_line_exit_2(program, argv, needle, tmp_path, capsys,
+                                        monkeypatch):
+    out = tmp_path / "out"
+    monkeypatch.setattr(sys, "argv", [program, *(a.replace("OUT", str(out)) for a in argv)])
+    with pytest.raises(SystemExit) as exit_:
+        if program.endswith(".py"):
+            runpy.run_path(str(REPO / program), run_name="__main__")
+        else:
+            runpy.run_module(f"jcbf.{program}", run_name="__main__")
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert exit_.value.code == 2, err
+    assert captured.out == ""
+    assert err.startswith("error: "), err
+    assert len(err.splitlines()) == 1, err  # argparse's usage block would be more lines
+    assert needle in err, err
+    assert not out.exists(), "nothing is written on a usage error"
+
+
+def test_usage_cases_cover_every_cli():
+    """Every `python -m jcbf.X` (a jcbf/X/__main__.py), and every CLI module of jcbf/cli
+    (but the shared ones), is in USAGE_CASES."""
+    covered = {c[0] for c in USAGE_CASES}
+    shims = {p.parent.name for p in (REPO / "jcbf").glob("*/__main__.py")}
+    modules = {p.stem for p in (REPO / "jcbf" / "cli").glob("*.py")} - {
+        "__init__", "common", "experiments"}
+    assert shims == modules
+    assert shims <= covered
+
+
+def test_usage_error_of_a_real_process():
+    """The same through a fresh interpreter: exactly one line on stderr (no traceback, no
+    usage block), nothing on stdout, exit status 2."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "jcbf.rollout", "--scenario", "poc", "--out", "r.npz",
+         "--bogus"], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stdout == ""
+    assert proc.stderr == "error: unrecognized arguments: --bogus\n"
 
 
 def teardown_module(module):

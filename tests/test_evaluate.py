@@ -112,8 +112,9 @@ def test_bad_input_exits_2_with_one_line(argv, message, scenario_file, tmp_path,
     assert not (tmp_path / "eval" / "eval.json").exists()
 
 
-def test_unknown_policy_is_refused(scenario_file, tmp_path):
-    with pytest.raises(SystemExit) as info:
-        evaluate.main(["--policy", "fixed", "--scenario-file", str(scenario_file),
-                       "--out", str(tmp_path)])
-    assert info.value.code == 2
+def test_unknown_policy_is_refused(scenario_file, tmp_path, capsys):
+    code = evaluate.main(["--policy", "fixed", "--scenario-file", str(scenario_file),
+                          "--out", str(tmp_path)])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert "argument --policy: invalid choice: 'fixed'" in err and len(err.splitlines()) == 1

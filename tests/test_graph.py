@@ -11,6 +11,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from jcbf.common.errors import InputError
 from jcbf.model import graph
 
 SIGMA = 2.0
@@ -195,5 +196,9 @@ def test_edges_without_obstacles_and_bad_k():
         eo = graph.obstacle_edges(pos, jnp.ones(2, bool), *none, SIGMA, max_neighbours=k)
         assert eo.mask.shape == eo.senders.shape == eo.receivers.shape == (0,)
     for bad in (0, -1, 1.5, True):
-        with pytest.raises(ValueError, match="max_neighbours"):
+        # An InputError (the CLIs' one-line report) naming the argument and its range.
+        with pytest.raises(InputError) as err:
             graph.agent_edges(pos, jnp.ones(2, bool), SIGMA, max_neighbours=bad)
+        assert err.value.field == "max_neighbours"
+        assert str(err.value) == (f"max_neighbours must be None or an integer >= 1, "
+                                  f"got {bad!r}")

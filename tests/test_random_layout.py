@@ -315,7 +315,8 @@ def test_names_keep_the_floats_exactly(reach, perturb, typed):
     ("random(agents=8,agents=9,obstacles=1,seed=0)", "key 'agents' given twice"),
     ("random(agents=8,obstacles=1,seed)", "'seed' is not key=value"),
     ("random(agents=8,obstacles=1,seed=0", "the form is random(agents=N"),
-    ("random", "--agents N --obstacles M"),
+    # The library names the form, not a CLI's flags (those are jcbf.cli.common's).
+    ("random", "needs its size; the form is random(agents=N,obstacles=M,seed=S"),
     # Drawn, but it does not fit: the key of the name, not random_scenario's field.
     ("random(agents=8,obstacles=200,seed=0)", "obstacles = 200: could place only"),
 ])

@@ -105,7 +105,7 @@ def bench_qp(batches, osqp_batches, osqp_tol: float, osqp_maxiter: int, repeats:
         for name, solver in solvers.items():
             if name == "osqp" and batch not in osqp_batches:
                 skipped.append({"solver": name, "batch": batch,
-                                "reason": "not in --osqp-batches (too slow under vmap)"})
+                                "reason": "not in osqp_batches (too slow under vmap)"})
                 continue
             progress(f"qp: timing {name} at batch {batch} ...")
             r = time_solver(solver, problems, repeats)

@@ -112,7 +112,7 @@ def bench_env(scenario: Scenario, envs, steps: int, osqp_envs, osqp_steps: int,
             rows.append(bench_fixed_rollout(osqp, e, osqp_steps, 1, seed))
         else:
             skipped.append({"kind": "fixed_cbf", "solver": "osqp", "envs": e,
-                            "reason": "not in --osqp-envs (osqp is ~1000x slower)"})
+                            "reason": "not in osqp_envs (osqp is ~1000x slower)"})
     for e in policy_envs:
         progress(f"env: policy rollouts (GNN), exact, E = {e} x {steps} steps ...")
         rows.append(bench_policy_rollout(exact, policy_config, e, steps, repeats, seed))

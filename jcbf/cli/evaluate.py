@@ -23,6 +23,7 @@ from pathlib import Path
 
 from jcbf import evaluate
 from jcbf.cli.common import (
+    Parser,
     add_qp_rows_arguments,
     add_scenario_arguments,
     cli_main,
@@ -43,7 +44,7 @@ FLAGS = {"run_dir": "--checkpoint"}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="python -m jcbf.evaluate",
         description="Evaluate a trained policy (or the random-CBF baseline): rollout files, "
                     "eval.json and figures.")

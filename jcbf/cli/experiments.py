@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import textwrap
 
+from jcbf.cli.common import Parser
 from jcbf.common.errors import InputError
 from jcbf.common.validate import check_int, check_seed
 from jcbf.common.validate import seed_range as _seed_range
@@ -16,6 +17,7 @@ from jcbf.paper.seeds import SEARCH_FIRST_SEED, TEST_FIRST_SEED, check_disjoint
 # (``@cli_main(flags=FLAGS)``): the scripts set num_envs and num_steps, not minibatches.
 FLAGS = {"num_seeds": "--seeds",
          "minibatches": "--num-envs x --num-steps: PPOConfig.minibatches"}
+
 
 def scale_epilog(grid: bool) -> str:
     """The --help epilog describing the scales (with or without --grid)."""
@@ -40,15 +42,13 @@ def scale_epilog(grid: bool) -> str:
     return "scale:\n" + body + "\n"
 
 
-class ExperimentParser(argparse.ArgumentParser):
-    """Usage errors become InputError, hence one line on stderr and exit 2 via cli_main."""
+class ExperimentParser(Parser):
+    """The CLIs' :class:`~jcbf.cli.common.Parser` (a usage error is an InputError, hence
+    one line on stderr and exit 2 via cli_main) keeping the line breaks of the epilog."""
 
     def __init__(self, *args, **kwargs):
         kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
         super().__init__(*args, **kwargs)
-
-    def error(self, message):
-        raise InputError(message)
 
 
 def add_scale_arguments(parser: argparse.ArgumentParser, *, default_out: str,

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 from jcbf.cli.common import (
+    Parser,
     add_qp_rows_arguments,
     add_scenario_arguments,
     cli_main,
@@ -60,7 +61,7 @@ def _policy_from_args(args: argparse.Namespace):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="python -m jcbf.rollout",
         description="Run one fixed- or random-CBF episode, write its rollout file, print its "
                     "metrics.",

@@ -30,6 +30,7 @@ from pathlib import Path
 import jax
 
 from jcbf.cli.common import (
+    Parser,
     add_qp_rows_arguments,
     add_random_layout_arguments,
     cli_main,
@@ -64,7 +65,7 @@ TRUNCATIONS = {"bootstrap": True, "cut": False}
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="python -m jcbf.train",
         description="Train the GNN CBF-tuning policy with PPO (one compiled update).")
     group = parser.add_mutually_exclusive_group()
@@ -130,7 +131,6 @@ _FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
     "--eval-episodes": ("eval_episodes", None), "--epochs": ("epochs", "ppo"),
     "--minibatches": ("minibatches", "ppo"), "--objective": ("objective", "ppo"),
 }
-
 
 
 def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:

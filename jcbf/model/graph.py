@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jcbf.common.arrays import safe_norm
+from jcbf.common.errors import InputError
 
 
 def pairwise_offsets(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -68,7 +69,8 @@ def _nearest(neighbours: jax.Array, distance: jax.Array, max_neighbours: int) ->
     """
     if isinstance(max_neighbours, bool) or not isinstance(max_neighbours, int) \
             or max_neighbours < 1:
-        raise ValueError(f"max_neighbours must be None or an int >= 1, got {max_neighbours!r}")
+        raise InputError.for_field(
+            "max_neighbours", f"must be None or an integer >= 1, got {max_neighbours!r}")
     n, q = neighbours.shape
     k = min(max_neighbours, q)
     if k == 0:

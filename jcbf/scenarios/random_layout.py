@@ -228,9 +228,8 @@ def parse_random_name(name: str) -> dict[str, Any]:
     if not isinstance(name, str):
         raise ScenarioError(f"scenario name must be a string, got {name!r}")
     if name.strip() == "random":
-        raise _name_error(name, "a random layout needs its size: use --scenario random "
-                          "--agents N --obstacles M [--layout-seed S], or the name "
-                          f"{NAME_FORM}")
+        # The CLIs turn their --scenario random and its size flags into a full name.
+        raise _name_error(name, f"a random layout needs its size; the form is {NAME_FORM}")
     match = re.fullmatch(r"\s*random\s*\((.*)\)\s*", name)
     if match is None:
         raise _name_error(name, f"not a random layout name; the form is {NAME_FORM}")

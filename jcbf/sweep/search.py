@@ -47,10 +47,10 @@ class SweepResult:
     grid [P, 4] float64 (the parameter sets, played in float32); seeds, S ints;
     metrics: name -> [P, S] NumPy arrays (every key of
     :func:`jcbf.rollout.trajectory_metrics`); trajectories: a
-    :class:`jcbf.Trajectory` with leading axes [P, S] (device arrays); params: the
-    EnvParams used; num_steps: the static episode cap; compile_s, run_s: seconds to
-    compile the one call and to run it (after compilation); memory_bytes: XLA's argument,
-    output and temp buffer sizes of the call (None if the backend does not say).
+    :class:`jcbf.rollout.scan.Trajectory` with leading axes [P, S] (device arrays);
+    params: the EnvParams used; num_steps: the static episode cap; compile_s, run_s:
+    seconds to compile the one call and to run it (after compilation); memory_bytes: XLA's
+    argument, output and temp buffer sizes of the call (None if the backend does not say).
     """
 
     grid: np.ndarray
