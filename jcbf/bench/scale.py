@@ -32,8 +32,8 @@ from jcbf.bench.costs import cost_figures
 from jcbf.bench.timing import aot, check_sizes, progress, time_compiled
 from jcbf.config import ControllerConfig, PolicyConfig
 from jcbf.model import env
-from jcbf.model.tables import step_tables
 from jcbf.policies import FixedCBF, OnlineCBF, init
+from jcbf.rollout.step import policy_step
 from jcbf.rollout.team import team_metrics, team_rollout
 from jcbf.scenarios import random_scenario
 
@@ -61,9 +61,7 @@ def _one_step(params, policy):
     """state, key -> next state: one step with its tables (what each scan step runs)."""
 
     def step(state, step_key):
-        tables = None if params.tables is None else step_tables(state, params)
-        theta = policy(step_key, state, tables=tables)
-        return env.step(state, theta, params, None, tables)[0]
+        return policy_step(step_key, state, params, policy).state
 
     return step
 

@@ -12,10 +12,11 @@ import jax.numpy as jnp
 from flax import struct
 
 from jcbf.common.arrays import safe_norm
+from jcbf.common.errors import InputError
 from jcbf.model import graph, perception, qp
 from jcbf.model.cbf import agent_qp
 from jcbf.model.neighbours import dropped
-from jcbf.model.tables import StepTables, gatherable_obstacles, index_order, step_tables
+from jcbf.model.tables import StepTables, gatherable_obstacles, index_order
 
 # A dropped row counts as violated at u* when it is off by more than this fraction of
 # u_max * sqrt(2) after normalising its normal (the exact solver's own feasibility
@@ -50,14 +51,15 @@ def agent_problems(state, cbf_params: jax.Array, params,
 
     cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent. sensed: what each agent
     senses (:mod:`jcbf.model.perception`); None reads the true state. With capped
-    params (``params.tables``), the rows come from `tables` (computed here when None).
+    params (``params.tables``), the rows come from `tables` (required there).
     """
     if params.tables is not None:
         if sensed is not None:
-            raise ValueError("capped QP rows (ControllerConfig.qp_agent_rows) read the true "
+            raise InputError("capped QP rows (ControllerConfig.qp_agent_rows) read the true "
                              "state; a perception model is not supported with them")
         if tables is None:
-            tables = step_tables(state, params)
+            raise InputError("capped QP rows (ControllerConfig.qp_agent_rows) need this "
+                             "step's tables (jcbf.model.tables.step_tables)")
         return _capped_problems(state, cbf_params, params, tables)
     if sensed is not None:
         return _sensed_problems(state, cbf_params, params, sensed)
@@ -155,11 +157,9 @@ def clf_cbf_controls(state, cbf_params: jax.Array, params,
 
     state: jcbf.model.env.EnvState; cbf_params: [N, 4]; params: jcbf.model.env.EnvParams;
     sensed: each agent's view (None: the true state); tables: this step's
-    :class:`~jcbf.model.tables.StepTables` for capped params (None: computed here).
+    :class:`~jcbf.model.tables.StepTables`, required for capped params.
     With a cap, every moving agent's u* is certified against the rows it dropped.
     """
-    if params.tables is not None and tables is None:
-        tables = step_tables(state, params)
     problems = agent_problems(state, cbf_params, params, sensed, tables)
     sol = jax.vmap(lambda prob: qp.solve(prob, params.solver))(problems)
     idle = state.reached | ~params.agent_mask

@@ -24,7 +24,7 @@ from jcbf.common.arrays import safe_norm
 from jcbf.config import ControllerConfig, SolverConfig
 from jcbf.model.controller import clf_cbf_controls
 from jcbf.model.graph import pairwise_offsets
-from jcbf.model.tables import StepTables, TableSpec, pair_clearances, step_tables, table_spec
+from jcbf.model.tables import StepTables, TableSpec, pair_clearances, table_spec
 from jcbf.scenarios import Scenario
 
 # Perturbed layouts are drawn this many times at once; the first draw without overlaps
@@ -232,15 +232,14 @@ def step(state: EnvState, cbf_params: jax.Array, params: EnvParams, sensed=None,
     cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent. sensed: what each agent
     senses (:class:`jcbf.model.perception.Sensed`), which its QP uses; None, the true
     state. Dynamics, collisions and rewards always use the true state. tables: this
-    step's neighbour tables when params are capped (None: computed here, once).
+    step's neighbour tables, required when params are capped (computed once per step by
+    :func:`jcbf.rollout.step.policy_step`, which every loop calls).
     Returns (state, reward [N], done [], info) with info = {"controls" [N, 2],
     "status" [N] int32, "feasible" [N] bool, "delta" [N], "collided" [N] bool (after
     the step), "truncated" [N] bool, "uncertified" [N] bool (capped QPs, see
     :class:`jcbf.model.controller.Controls`; False otherwise)}. Team reward is
     reward.sum().
     """
-    if params.tables is not None and tables is None:
-        tables = step_tables(state, params)
     controls = clf_cbf_controls(state, cbf_params, params, sensed, tables)
     u = controls.u
     positions = state.positions + params.dt * u  # paper eq. (linearsystemdynamics)

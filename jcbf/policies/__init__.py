@@ -41,12 +41,13 @@ from jcbf.policies.gnn import (
     apply_graph,
     init,
 )
-from jcbf.policies.online import OnlineCBF
+from jcbf.policies.online import GNNDecision, OnlineCBF, decide_from_z
 
 __all__ = [
-    "MLP", "NUM_CBF_PARAMS", "RANDOM_CBF_HIGH", "RANDOM_CBF_LOW", "RANDOM_CBF_PERIOD", "TINY",
-    "ActorCritic", "FixedCBF", "GNNTrunk", "LocalGraph", "OnlineCBF", "PolicyOutput",
-    "RandomCBF", "apply", "apply_graph", "check_period", "component_log_prob", "entropy",
-    "fixed_cbf_params", "from_cbf_params", "init", "local_graph", "log_det_jacobian",
-    "log_prob", "log_prob_raw", "sample", "to_cbf_params",
+    "MLP", "NUM_CBF_PARAMS", "RANDOM_CBF_HIGH", "RANDOM_CBF_LOW", "RANDOM_CBF_PERIOD",
+    "TINY", "ActorCritic", "FixedCBF", "GNNDecision", "GNNTrunk", "LocalGraph",
+    "OnlineCBF", "PolicyOutput", "RandomCBF", "apply", "apply_graph", "check_period",
+    "component_log_prob", "decide_from_z", "entropy", "fixed_cbf_params",
+    "from_cbf_params", "init", "local_graph", "log_det_jacobian", "log_prob",
+    "log_prob_raw", "sample", "to_cbf_params",
 ]

@@ -9,14 +9,35 @@ from flax import struct
 
 from jcbf.config import PolicyConfig
 from jcbf.model.env import EnvParams, EnvState
-from jcbf.policies.distribution import sample, to_cbf_params
-from jcbf.policies.gnn import apply
+from jcbf.policies.distribution import log_prob_raw, sample, to_cbf_params
+from jcbf.policies.features import LocalGraph, local_graph
+from jcbf.policies.gnn import PolicyOutput, apply_graph
+
+
+@struct.dataclass
+class GNNDecision:
+    """One step's decision of the GNN for every agent of ONE environment.
+
+    cbf_params [N, 4] (what the QPs use); output: the network's PolicyOutput (mean,
+    log_std, values); z [N, 4]: the pre-squash action; log_prob [N]: log density of z
+    (:func:`jcbf.policies.distribution.log_prob_raw`)."""
+
+    cbf_params: jax.Array
+    output: PolicyOutput
+    z: jax.Array
+    log_prob: jax.Array
+
+
+def decide_from_z(output: PolicyOutput, z: jax.Array) -> GNNDecision:
+    """The decision of pre-squash action z [N, 4] under `output`."""
+    return GNNDecision(cbf_params=to_cbf_params(z), output=output, z=z,
+                       log_prob=log_prob_raw(z, output.mean, output.log_std))
 
 
 @struct.dataclass
 class OnlineCBF:
-    """The online-CBF policy for :func:`jcbf.rollout.scan.rollout`:
-    ``(key, state) -> theta [N, 4]``.
+    """The online-CBF policy: ``(key, state) -> theta [N, 4]``, and a graph policy of
+    :func:`jcbf.rollout.step.policy_step` (``graph_config``, ``decide``).
 
     net_params: from :func:`jcbf.policies.gnn.init`; env_params: the environment's
     EnvParams (a pytree);
@@ -28,10 +49,18 @@ class OnlineCBF:
     config: PolicyConfig = struct.field(pytree_node=False, default=PolicyConfig())
     deterministic: bool = struct.field(pytree_node=False, default=True)
 
+    @property
+    def graph_config(self) -> PolicyConfig:
+        return self.config
+
+    def decide(self, key: jax.Array, graph: LocalGraph) -> GNNDecision:
+        """The decision on a LocalGraph: the mean of z, or a sample drawn with `key`."""
+        out = apply_graph(self.net_params, graph, self.config)
+        z = out.mean if self.deterministic else sample(key, out.mean, out.log_std)
+        return decide_from_z(out, z)
+
     def __call__(self, key: jax.Array, state: EnvState, sensed=None, tables=None) -> jax.Array:
         """theta [N, 4]; sensed: each agent's view (None: the true state); tables: the
         step's neighbour tables of a capped environment (its edges; None: its own)."""
-        out = apply(self.net_params, state, self.env_params, self.config, sensed, tables)
-        z = out.mean if self.deterministic else sample(key, out.mean, out.log_std)
-        return to_cbf_params(z)
-
+        graph = local_graph(state, self.env_params, self.config, sensed, tables)
+        return self.decide(key, graph).cbf_params

@@ -18,15 +18,15 @@ from flax import struct
 
 from jcbf.model import env, qp
 from jcbf.model import perception as perception_model
-from jcbf.model.tables import step_tables
 from jcbf.rollout import metrics
+from jcbf.rollout.step import policy_step
 
-# A policy is a pytree callable (key, state[, sensed]) -> cbf_params [N, 4].
+# A policy is a pytree callable (key, state[, sensed][, tables=]) -> cbf_params [N, 4], or
+# a graph policy (jcbf.rollout.step).
 Policy = Callable[[jax.Array, env.EnvState], jax.Array]
 # fold_in(episode key, SENSING_STREAM): the perception model's noise and drops (1 is the
 # random CBF's, random_policy_keys).
 SENSING_STREAM = 2
-
 
 
 @struct.dataclass
@@ -75,17 +75,11 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
     def body(carry, keys):
         state, history = carry
         step_key, sense_key = keys
-        # A capped environment's tables, once per step, for the policy and the step.
-        tables = None if params.tables is None else step_tables(state, params)
-        if perception is None:
-            sensed = None
-            theta = (policy(step_key, state) if tables is None
-                     else policy(step_key, state, tables=tables))
-        else:
-            sensed = perception_model.perceive(sense_key, history, state.obstacles,
-                                               perception)
-            theta = policy(step_key, state, sensed)
-        next_state, reward, _, info = env.step(state, theta, params, sensed, tables)
+        sensed = (None if perception is None else
+                  perception_model.perceive(sense_key, history, state.obstacles, perception))
+        result = policy_step(step_key, state, params, policy, sensed)
+        next_state, reward, info, theta = (result.state, result.reward, result.info,
+                                           result.cbf_params)
         # Finished episodes stand still: the scan has a static length.
         frozen = state.done
         next_state = jax.tree.map(lambda old, new: jnp.where(frozen, old, new), state,

@@ -23,7 +23,8 @@ from flax import struct
 from jcbf.common.arrays import safe_norm
 from jcbf.model import env, qp
 from jcbf.model.graph import pairwise_offsets
-from jcbf.model.tables import collision_check_complete, pair_clearances, step_tables
+from jcbf.model.tables import collision_check_complete, pair_clearances
+from jcbf.rollout.step import env_tables, policy_step
 
 # An overlap deeper than this (m) is a collision of the safety rate (GCBF+ counts any
 # overlap; 1 mm leaves out the float32 grazing contacts of a CBF at its boundary).
@@ -75,7 +76,7 @@ def _least_clearance(positions, obstacles, params, tables) -> jax.Array:
 
 def team_rollout(key: jax.Array, params: env.EnvParams, policy, num_steps: int | None = None
                  ) -> TeamSummary:
-    """Reset with `key`, then run `policy` ((key, state[, tables=]) -> theta [N, 4]) until
+    """Reset with `key`, then run `policy` (a policy of :func:`jcbf.rollout.step.policy_step`) until
     the episode is done or `num_steps` (default params.max_steps) steps; return the
     :class:`TeamSummary`. The per-step policy keys are ``fold_in(split(key)[1], t)``."""
     key_reset, key_policy = jax.random.split(key)
@@ -88,7 +89,7 @@ def team_rollout(key: jax.Array, params: env.EnvParams, policy, num_steps: int |
         reached=state0.reached, safe=jnp.ones(n, bool), deep_steps=zeros,
         min_clearance=jnp.where(real, _least_clearance(
             state0.positions, state0.obstacles, params,
-            None if params.tables is None else step_tables(state0, params)), jnp.inf),
+            env_tables(state0, params)), jnp.inf),
         unsolved_steps=zeros, truncated_steps=zeros, uncertified_steps=zeros,
         unchecked_steps=zeros, overflow_steps=jnp.zeros((), jnp.int32),
         length=jnp.zeros((), jnp.int32), agent_mask=real)
@@ -99,11 +100,8 @@ def team_rollout(key: jax.Array, params: env.EnvParams, policy, num_steps: int |
 
     def body(carry):
         state, s = carry
-        tables = None if params.tables is None else step_tables(state, params)
-        step_key = jax.random.fold_in(key_policy, state.t)
-        theta = (policy(step_key, state) if tables is None
-                 else policy(step_key, state, tables=tables))
-        next_state, _, _, info = env.step(state, theta, params, None, tables)
+        result = policy_step(jax.random.fold_in(key_policy, state.t), state, params, policy)
+        next_state, info, tables = result.state, result.info, result.tables
         gap = jnp.where(real, _least_clearance(next_state.positions, state.obstacles, params,
                                                tables), jnp.inf)
         deep = gap < -DEEP_OVERLAP

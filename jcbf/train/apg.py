@@ -40,6 +40,7 @@ from jcbf import policies as policy
 from jcbf.config import APGConfig, PolicyConfig
 from jcbf.model import controller as ctrl
 from jcbf.model import env, qp
+from jcbf.rollout.step import env_tables, policy_graph, policy_step
 from jcbf.train.collect import episode_summary, restart_done, track_episodes
 from jcbf.train.losses import compute_gae
 from jcbf.train.state import RunnerState, zero_stats
@@ -96,22 +97,23 @@ def _window(actor, critic, runner: RunnerState, env_params, config: APGConfig,
             policy_config: PolicyConfig, key):
     """-J and what the critic and the logs need (see the module docstring)."""
     net = merge_params(actor, jax.lax.stop_gradient(critic))
-    graphs = jax.vmap(policy.local_graph, in_axes=(0, None, None))
-    apply = jax.vmap(policy.apply_graph, in_axes=(None, 0, None))
-    step = jax.vmap(env.step, in_axes=(0, 0, None))
+    actor_policy = policy.OnlineCBF(net, env_params, policy_config, deterministic=True)
+    # One environment's step, vmapped: the tables once, the mean action on them, env.step.
+    step = jax.vmap(lambda s: policy_step(None, s, env_params, actor_policy))
+    value_of = jax.vmap(lambda s: policy.apply_graph(
+        net, policy_graph(s, env_params, policy_config), policy_config))
     gamma = config.gamma
     num_envs = config.num_envs
 
     def one_step(carry, step_key):
         state, stats, discount, total = carry
-        graph = graphs(state, env_params, policy_config)
-        out = apply(net, graph, policy_config)
-        next_state, reward, done, info = step(state, policy.to_cbf_params(out.mean),
-                                              env_params)
+        result = step(state)
+        next_state, reward, done, info = result.state, result.reward, result.done, result.info
+        graph, out, theta = result.graph, result.decision.output, result.cbf_params
         team_reward = jnp.sum(reward, axis=-1) * config.reward_scale
         total = total + discount * team_reward
         truncated = done & ~jnp.all(next_state.reached, axis=-1)
-        tail = apply(net, graphs(next_state, env_params, policy_config), policy_config)
+        tail = value_of(next_state)
         bootstrap = jnp.where(truncated, tail.team_value, 0.0)
         total = total + discount * gamma * bootstrap
         stats, episode = track_episodes(stats, state, next_state, reward, done, info,
@@ -121,7 +123,7 @@ def _window(actor, critic, runner: RunnerState, env_params, config: APGConfig,
                   "reward": jax.lax.stop_gradient(team_reward + gamma * bootstrap),
                   "value": jax.lax.stop_gradient(out.team_value), "done": done,
                   "state": jax.lax.stop_gradient(state),
-                  "theta": jax.lax.stop_gradient(policy.to_cbf_params(out.mean)),
+                  "theta": jax.lax.stop_gradient(theta),
                   "infeasible": ~info["feasible"] & ~frozen & env_params.agent_mask,
                   "frozen": frozen}
         next_state, stats = restart_done(step_key, next_state, stats, done, env_params)
@@ -131,7 +133,7 @@ def _window(actor, critic, runner: RunnerState, env_params, config: APGConfig,
     carry = (runner.env_state, runner.stats, jnp.ones(num_envs), jnp.zeros(num_envs))
     (state, stats, discount, total), (records, episodes) = jax.lax.scan(
         one_step, carry, jax.random.split(key, config.horizon))
-    last = apply(net, graphs(state, env_params, policy_config), policy_config)
+    last = value_of(state)
     total = total + discount * last.team_value
     loss = -jnp.sum(total) / (num_envs * config.horizon)
     aux = {"records": records, "episodes": episodes, "state": state, "stats": stats,
@@ -149,8 +151,9 @@ def informativeness(records, env_params: env.EnvParams) -> dict[str, jax.Array]:
     states, thetas, frozen = sub
 
     def per_state(state, theta):
-        problems = ctrl.agent_problems(state, theta, env_params)
-        overlap = env.in_collision(state.positions, state.obstacles, env_params)
+        tables = env_tables(state, env_params)
+        problems = ctrl.agent_problems(state, theta, env_params, None, tables)
+        overlap = env.in_collision(state.positions, state.obstacles, env_params, tables)
 
         corner, weak = jax.vmap(lambda p: degenerate_active_set(p, env_params.solver))(
             problems)

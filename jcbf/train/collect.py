@@ -9,15 +9,38 @@ reached, or ``max_steps``) is terminal for every agent. Padding agents never cou
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from jcbf import policies as policy
 from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env
-from jcbf.model.tables import step_tables
 from jcbf.rollout.metrics import spl_per_agent
+from jcbf.rollout.step import policy_graph, policy_step
 from jcbf.train.state import EpisodeStats, RunnerState, Transition, zero_stats
+
+
+@struct.dataclass
+class NoiseSampler:
+    """The GNN sampling its actions from given normal draws: a graph policy of
+    :func:`jcbf.rollout.step.policy_step` whose ``decide(noise, graph)`` takes the step's
+    standard normal draws noise [N, 4] (``z = mean + std * noise``, what
+    :func:`jcbf.policies.sample` computes from a key), so that E environments can share
+    one key's [E, N, 4] draws."""
+
+    net_params: Any
+    config: PolicyConfig = struct.field(pytree_node=False, default=PolicyConfig())
+
+    @property
+    def graph_config(self) -> PolicyConfig:
+        return self.config
+
+    def decide(self, noise: jax.Array, graph) -> policy.GNNDecision:
+        out = policy.apply_graph(self.net_params, graph, self.config)
+        return policy.decide_from_z(out, out.mean + jnp.exp(out.log_std) * noise)
 
 
 def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
@@ -30,25 +53,23 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     the return is bootstrapped from that value, otherwise it is cut there.
     Returns (runner, Transition [T, E], episode summaries [T, E] dict).
     """
-    capped = env_params.tables is not None
-    # A capped environment's tables, once per state, shared by the policy and the step.
-    tables_of = jax.vmap(step_tables, in_axes=(0, None))
-    graph_of = jax.vmap(policy.local_graph, in_axes=(0, None, None, None, 0))
-    graphs = lambda s, p, c: graph_of(s, p, c, None, tables_of(s, p) if capped else None)
-    apply = jax.vmap(policy.apply_graph, in_axes=(None, 0, None))
-    step = jax.vmap(env.step, in_axes=(0, 0, None, None, 0))
+    sampler = NoiseSampler(runner.net_params, policy_config)
+    # One environment's step, vmapped: the tables once, the policy on them, env.step.
+    step = jax.vmap(lambda noise, s: policy_step(noise, s, env_params, sampler))
+    value_of = jax.vmap(lambda s: policy.apply_graph(
+        runner.net_params, policy_graph(s, env_params, policy_config), policy_config))
     agent_mask = env_params.agent_mask
 
     def one_step(carry, _):
         state, stats, key = carry
         key, key_action, key_reset = jax.random.split(key, 3)
-        tables = tables_of(state, env_params) if capped else None
-        graph = graph_of(state, env_params, policy_config, None, tables)
-        out = apply(runner.net_params, graph, policy_config)
-        z = policy.sample(key_action, out.mean, out.log_std)
-        log_prob = policy.log_prob_raw(z, out.mean, out.log_std)
-        next_state, reward, done, info = step(state, policy.to_cbf_params(z), env_params,
-                                              None, tables)
+        # The E x N x 4 normal draws of the sampled actions, from one key.
+        noise = jax.random.normal(key_action, state.positions.shape[:2]
+                                  + (policy.NUM_CBF_PARAMS,))
+        result = step(noise, state)
+        next_state, reward, done, info = result.state, result.reward, result.done, result.info
+        graph, decision = result.graph, result.decision
+        out, z, log_prob = decision.output, decision.z, decision.log_prob
 
         active = ~state.reached & agent_mask
         end = next_state.reached | done[:, None]
@@ -56,8 +77,7 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         truncated = done[:, None] & ~next_state.reached
         team_truncated = done & ~jnp.all(next_state.reached, axis=-1)
         if ppo_config.bootstrap_truncation:
-            reached_out = apply(runner.net_params,
-                                graphs(next_state, env_params, policy_config), policy_config)
+            reached_out = value_of(next_state)
             truncation_value = jnp.where(truncated, reached_out.value, 0.0)
             team_truncation_value = jnp.where(team_truncated, reached_out.team_value, 0.0)
         else:

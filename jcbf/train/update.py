@@ -28,6 +28,7 @@ from jcbf import policies as policy
 from jcbf.common.arrays import masked_mean
 from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env
+from jcbf.rollout.step import policy_graph
 from jcbf.train.collect import collect, episode_summary
 from jcbf.train.losses import compute_gae, gae_inputs, ppo_loss
 from jcbf.train.state import RunnerState, make_optimizer
@@ -43,8 +44,11 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
     Jit with ppo_config and policy_config static (:data:`compiled_update`).
     """
     runner, transitions, episodes = collect(runner, env_params, ppo_config, policy_config)
-    last = jax.vmap(policy.apply, in_axes=(None, 0, None, None))(
-        runner.net_params, runner.env_state, env_params, policy_config)
+    # The critic's value of the state the rollout reached, on that state's own tables
+    # when the environment is capped (what the policy and the QP of that state see).
+    last = jax.vmap(lambda s: policy.apply_graph(
+        runner.net_params, policy_graph(s, env_params, policy_config), policy_config))(
+        runner.env_state)
     team = ppo_config.objective == "team"
     rewards, values, ends = gae_inputs(transitions, ppo_config.objective, ppo_config.gamma)
     advantages, returns = compute_gae(rewards, values, ends,
