@@ -146,8 +146,8 @@ def test_ppo_collect_is_the_hand_written_loop_bit_for_bit():
                 s, policies.to_cbf_params(z), params)
             fresh = jax.vmap(env.reset, in_axes=(0, None))(
                 jax.random.split(key_reset, ppo.num_envs), params)
-            s = jax.tree.map(lambda a, b: jnp.where(
-                done.reshape(done.shape + (1,) * (b.ndim - 1)), a, b), fresh, s)
+            s = jax.tree.map(lambda a, b, d=done: jnp.where(
+                d.reshape(d.shape + (1,) * (b.ndim - 1)), a, b), fresh, s)
             zs.append(z)
             rewards.append(reward * ppo.reward_scale)
         return jnp.stack(zs), jnp.stack(rewards)
