@@ -31,6 +31,7 @@ from jcbf.common.files import atomic_write, write_json, write_text
 from jcbf.config import CBF_PARAM_NAMES, to_jsonable
 from jcbf.export import loader
 from jcbf.model import qp
+from jcbf.model.cbf_params import output_fields
 from jcbf.robot import RANGE_SLACK, SAME_POSITION, RobotController, core
 from jcbf.robot.padding import EMPTY_SLOT_DISTANCE
 
@@ -172,6 +173,8 @@ def schema_of(controller: RobotController, platforms: Sequence[str],
         "same_position": SAME_POSITION,
         "inputs": spec(INPUTS), "outputs": spec(OUTPUTS),
         "cbf_param_names": list(CBF_PARAM_NAMES),
+        # The outputs beyond the gains its policy declares (jcbf.model.cbf_params).
+        "policy_outputs": [field.describe() for field in output_fields(controller)],
         "status_codes": {str(code): name for code, name in enumerate(qp.STATUS_NAMES)},
         "padding": {"rule": PADDING_RULE, "range_slack": RANGE_SLACK,
                     "empty_slot_distance": EMPTY_SLOT_DISTANCE},

@@ -21,6 +21,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jcbf.model.cbf_params import as_cbf_params
 from jcbf.model.qp import CLFCBFQP
 
 
@@ -44,10 +45,12 @@ def agent_qp(p_i, goal_i, r_i, positions, velocities, agent_radii, agent_nbr,
 
     Shapes: p_i, goal_i [2]; r_i []; positions, velocities [N, 2]; agent_radii [N];
     agent_nbr [N] bool (False for i itself); obstacles [M, 2]; obstacle_radii [M];
-    obstacle_nbr [M] bool; cbf_params [4] = (zeta_a, zeta_o, eta_a, eta_o).
+    obstacle_nbr [M] bool; cbf_params: this agent's :class:`~jcbf.model.cbf_params.CBFParams`
+    (scalar fields), or its gains [4] = (zeta_a, zeta_o, eta_a, eta_o).
     velocity_weight, barrier_share: the neighbour model (w, s) of the agent rows.
     """
-    zeta_a, zeta_o, eta_a, eta_o = cbf_params[0], cbf_params[1], cbf_params[2], cbf_params[3]
+    gains = as_cbf_params(cbf_params)
+    zeta_a, zeta_o, eta_a, eta_o = gains.zeta_a, gains.zeta_o, gains.eta_a, gains.eta_o
     to_goal = p_i - goal_i
     clf_a = 2.0 * to_goal
     clf_b = -eps * jnp.sum(to_goal * to_goal)

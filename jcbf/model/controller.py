@@ -15,6 +15,7 @@ from jcbf.common.arrays import safe_norm
 from jcbf.common.errors import InputError
 from jcbf.model import graph, perception, qp
 from jcbf.model.cbf import agent_qp
+from jcbf.model.cbf_params import CBFParams, as_cbf_params
 from jcbf.model.neighbours import dropped
 from jcbf.model.tables import StepTables, gatherable_obstacles, index_order
 
@@ -44,15 +45,35 @@ class Controls:
         return self.status == qp.SOLVED
 
 
-def agent_problems(state, cbf_params: jax.Array, params,
+# The outputs beyond the gains that the QP rows read (jcbf.model.cbf_params); a policy
+# that declares another one is refused rather than silently ignored.
+READ_OUTPUTS = ("radius_margins",)
+
+
+def own_radii(params, cbf_params: CBFParams) -> jax.Array:
+    """[N] m: each agent's radius in its own rows: R_i, plus the radius margin its
+    policy output (``extras["radius_margins"]`` [N], DESIGN 4) if any. Metrics and
+    collisions keep the true radii."""
+    unread = sorted(set(cbf_params.extras) - set(READ_OUTPUTS))
+    if unread:
+        raise InputError.for_field(
+            "cbf_params", f"outputs {unread} are not read by the QP rows yet (read: "
+            f"{READ_OUTPUTS})")
+    margin = cbf_params.extras.get("radius_margins")
+    return params.agent_radii if margin is None else params.agent_radii + margin
+
+
+def agent_problems(state, cbf_params: CBFParams | jax.Array, params,
                    sensed: perception.Sensed | None = None,
                    tables: StepTables | None = None) -> qp.CLFCBFQP:
     """The N agents' QPs (a batched CLFCBFQP with leading axis N) at `state`.
 
-    cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent. sensed: what each agent
+    cbf_params: :class:`~jcbf.model.cbf_params.CBFParams` ([N] fields), or gains [N, 4]
+    (zeta_a, zeta_o, eta_a, eta_o). sensed: what each agent
     senses (:mod:`jcbf.model.perception`); None reads the true state. With capped
     params (``params.tables``), the rows come from `tables` (required there).
     """
+    cbf_params = as_cbf_params(cbf_params)
     if params.tables is not None:
         if sensed is not None:
             raise InputError("capped QP rows (ControllerConfig.qp_agent_rows) read the true "
@@ -75,7 +96,7 @@ def agent_problems(state, cbf_params: jax.Array, params,
         velocity_weight=params.neighbour_velocity_weight,
         barrier_share=params.agent_barrier_share,
     )
-    return jax.vmap(build)(p, state.goals, params.agent_radii, agent_nbr, obstacle_nbr,
+    return jax.vmap(build)(p, state.goals, own_radii(params, cbf_params), agent_nbr, obstacle_nbr,
                            cbf_params)
 
 
@@ -93,15 +114,16 @@ def _capped_problems(state, cbf_params, params, tables: StepTables) -> qp.CLFCBF
         xi=params.xi, velocity_weight=params.neighbour_velocity_weight,
         barrier_share=params.agent_barrier_share,
     )
-    return jax.vmap(build)(p, state.goals, params.agent_radii, agent_idx, agent_ok,
+    return jax.vmap(build)(p, state.goals, own_radii(params, cbf_params), agent_idx, agent_ok,
                            obstacle_idx, obstacle_ok, cbf_params)
 
 
-def dropped_row_violations(state, cbf_params: jax.Array, params, tables: StepTables,
+def dropped_row_violations(state, cbf_params: CBFParams | jax.Array, params, tables: StepTables,
                            u: jax.Array) -> jax.Array:
     """[N] bool: agent i's control u_i [2] violates a CBF row of a neighbour within sigma
     that its capped table dropped. The rows are :func:`jcbf.model.cbf.agent_qp`'s, built
     for every candidate the search saw (O(N C)); u [N, 2] (m/s)."""
+    cbf_params = as_cbf_params(cbf_params)
     p, v = state.positions, state.velocities
     obstacles, obstacle_radii = gatherable_obstacles(state.obstacles, params.obstacle_radii)
     ca, co = tables.agent_candidates, tables.obstacle_candidates
@@ -118,7 +140,7 @@ def dropped_row_violations(state, cbf_params: jax.Array, params, tables: StepTab
         excess = (rows.cbf_g @ u_i - rows.cbf_h) / jnp.maximum(safe_norm(rows.cbf_g), 1e-12)
         return jnp.any(rows.cbf_mask & (excess > CERTIFICATE_TOLERANCE * rho))
 
-    return jax.vmap(violated)(p, state.goals, params.agent_radii, ca.idx, drop_a, co.idx,
+    return jax.vmap(violated)(p, state.goals, own_radii(params, cbf_params), ca.idx, drop_a, co.idx,
                               drop_o, cbf_params, u)
 
 
@@ -145,21 +167,22 @@ def _sensed_problems(state, cbf_params, params, sensed: perception.Sensed) -> qp
             xi=params.xi, velocity_weight=weight, barrier_share=share,
         )
 
-    return jax.vmap(build)(own, state.positions, state.goals, params.agent_radii,
+    return jax.vmap(build)(own, state.positions, state.goals, own_radii(params, cbf_params),
                            sensed.positions, sensed.velocities, sensed.obstacles,
                            sensed.velocity_known, cbf_params)
 
 
-def clf_cbf_controls(state, cbf_params: jax.Array, params,
+def clf_cbf_controls(state, cbf_params: CBFParams | jax.Array, params,
                      sensed: perception.Sensed | None = None,
                      tables: StepTables | None = None) -> Controls:
     """Solve every agent's CLF-CBF QP and return the controls to apply.
 
-    state: jcbf.model.env.EnvState; cbf_params: [N, 4]; params: jcbf.model.env.EnvParams;
-    sensed: each agent's view (None: the true state); tables: this step's
+    state: jcbf.model.env.EnvState; cbf_params: CBFParams or gains [N, 4]; params:
+    jcbf.model.env.EnvParams; sensed: each agent's view (None: the true state); tables: this step's
     :class:`~jcbf.model.tables.StepTables`, required for capped params.
     With a cap, every moving agent's u* is certified against the rows it dropped.
     """
+    cbf_params = as_cbf_params(cbf_params)
     problems = agent_problems(state, cbf_params, params, sensed, tables)
     sol = jax.vmap(lambda prob: qp.solve(prob, params.solver))(problems)
     idle = state.reached | ~params.agent_mask
@@ -173,7 +196,7 @@ def clf_cbf_controls(state, cbf_params: jax.Array, params,
                             uncertified=uncertified)
 
 
-def first_agent_controls(state, cbf_params: jax.Array, params) -> Controls:
+def first_agent_controls(state, cbf_params: CBFParams | jax.Array, params) -> Controls:
     """:func:`clf_cbf_controls` of agent 0 alone (u [1, 2], status [1], delta [1]): the
     same rows, solver and u = 0 rules, but only agent 0's QP is solved (the rows are
     built for every agent and sliced; XLA drops the unused ones), so that one robot's

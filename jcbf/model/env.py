@@ -229,7 +229,8 @@ def step(state: EnvState, cbf_params: jax.Array, params: EnvParams, sensed=None,
          tables: StepTables | None = None):
     """One control step for all agents.
 
-    cbf_params: [N, 4] (zeta_a, zeta_o, eta_a, eta_o) per agent. sensed: what each agent
+    cbf_params: :class:`~jcbf.model.cbf_params.CBFParams` of every agent ([N] fields), or
+    its gains [N, 4] (zeta_a, zeta_o, eta_a, eta_o). sensed: what each agent
     senses (:class:`jcbf.model.perception.Sensed`), which its QP uses; None, the true
     state. Dynamics, collisions and rewards always use the true state. tables: this
     step's neighbour tables, required when params are capped (computed once per step by

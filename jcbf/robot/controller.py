@@ -110,6 +110,10 @@ class RobotController:
     Use :meth:`fixed` for a fixed CBF.
     """
 
+    # The outputs beyond the four gains that its policy declares
+    # (jcbf.model.cbf_params.OutputField); the GNN and fixed CBFs declare none.
+    output_fields: tuple = ()
+
     def __init__(self, net_params, policy_config: PolicyConfig = PolicyConfig(),
                  controller_config: ControllerConfig = ControllerConfig(), *,
                  max_neighbours: int | None = None, max_obstacles: int | None = None):

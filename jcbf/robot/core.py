@@ -35,6 +35,7 @@ from flax import struct
 
 from jcbf.config import ControllerConfig, PolicyConfig
 from jcbf.model import env
+from jcbf.model.cbf_params import as_cbf_params
 from jcbf.model.controller import first_agent_controls
 from jcbf.policies import FixedCBF, OnlineCBF
 from jcbf.scenarios import Scenario
@@ -131,9 +132,10 @@ def command(policy_of, obs: PaddedObservation, base: env.EnvParams) -> RobotOutp
     """The robot's command, with ``policy_of(local_params) -> policy``, a jcbf.policies
     policy ``(key, state) -> cbf_params [N, 4]`` of the local environment."""
     state, params = local_env(obs, base)
-    theta = policy_of(params)(_UNUSED_KEY, state)
+    theta = as_cbf_params(policy_of(params)(_UNUSED_KEY, state))
     controls = first_agent_controls(state, theta, params)
-    return RobotOutput(u=controls.u[0], cbf_params=theta[0], status=controls.status[0],
+    return RobotOutput(u=controls.u[0], cbf_params=theta.to_array()[0],
+                       status=controls.status[0],
                        delta=controls.delta[0], reached=state.reached[0])
 
 

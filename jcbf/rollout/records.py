@@ -1,6 +1,8 @@
 """The rollout file (DESIGN section 4): the project's public record of one episode.
 
-A rollout file is an ``.npz`` with exactly the keys of :data:`ROLLOUT_KEYS`. It is
+A rollout file is an ``.npz`` with the keys of :data:`ROLLOUT_KEYS` and, when a policy
+declared outputs beyond the gains (:mod:`jcbf.model.cbf_params`), their DESIGN-4 keys
+(:data:`jcbf.model.cbf_params.RECORD_OUTPUTS`); nothing else. It is
 written atomically (temporary file, then rename), so an interrupted write never leaves a
 half-written file under the final name.
 """
@@ -15,6 +17,7 @@ import numpy as np
 
 from jcbf.common.errors import InputError
 from jcbf.common.files import atomic_write
+from jcbf.model.cbf_params import RECORD_OUTPUTS
 
 # key -> (rank, dtype kind); shapes are checked against each other in `validate_record`.
 ROLLOUT_KEYS: dict[str, tuple[int, str]] = {
@@ -37,9 +40,10 @@ ROLLOUT_KEYS: dict[str, tuple[int, str]] = {
 
 
 def validate_record(record: dict[str, np.ndarray]) -> None:
-    """Raise InputError if `record` does not have exactly the DESIGN keys and shapes."""
+    """Raise InputError if `record` does not have exactly the DESIGN keys and shapes
+    (its optional output keys included)."""
     missing = sorted(set(ROLLOUT_KEYS) - set(record))
-    extra = sorted(set(record) - set(ROLLOUT_KEYS))
+    extra = sorted(set(record) - set(ROLLOUT_KEYS) - set(RECORD_OUTPUTS))
     if missing:
         raise InputError(f"rollout record is missing keys {missing}")
     if extra:
@@ -65,6 +69,18 @@ def validate_record(record: dict[str, np.ndarray]) -> None:
         "agent_radii": (n,),
         "obstacle_radii": (m,),
     }
+    for key, (per, trailing) in RECORD_OUTPUTS.items():
+        if key not in record:
+            continue
+        arr = np.asarray(record[key])
+        lead = (t1 - 1, n)
+        ok = (np.issubdtype(arr.dtype, np.floating) and arr.shape[:2] == lead
+              and (arr.shape[2:] == trailing if per == "agent"
+                   else arr.ndim == 3 + len(trailing) and arr.shape[3:] == trailing))
+        if not ok:
+            want = lead + trailing if per == "agent" else lead + ("K",) + trailing
+            raise InputError(f"rollout key '{key}' must be floating point of shape {want}, "
+                             f"got {arr.dtype} {tuple(arr.shape)}")
     for key, shape in expected.items():
         if tuple(record[key].shape) != shape:
             raise InputError(

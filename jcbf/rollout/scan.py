@@ -35,7 +35,9 @@ class Trajectory:
 
     positions [T+1, N, 2]; controls [T, N, 2]; cbf_params [T, N, 4]; status [T, N] int32;
     reached [T+1, N]; rewards [T, N]; goals, starts [N, 2]; obstacles [M, 2];
-    length [] int32: the real number of steps taken (<= T).
+    length [] int32: the real number of steps taken (<= T); outputs: the policy's
+    declared outputs beyond the gains (:class:`jcbf.model.cbf_params.OutputField`),
+    rollout-file key -> [T, N, ...] (empty for the paper's policy).
     """
 
     positions: jax.Array
@@ -48,6 +50,7 @@ class Trajectory:
     starts: jax.Array
     obstacles: jax.Array
     length: jax.Array
+    outputs: dict = struct.field(default_factory=dict)
 
     @property
     def feasible(self) -> jax.Array:
@@ -78,8 +81,8 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
         sensed = (None if perception is None else
                   perception_model.perceive(sense_key, history, state.obstacles, perception))
         result = policy_step(step_key, state, params, policy, sensed)
-        next_state, reward, info, theta = (result.state, result.reward, result.info,
-                                           result.cbf_params)
+        next_state, reward, info = result.state, result.reward, result.info
+        theta, extras = result.cbf_params.to_array(), result.cbf_params.extras
         # Finished episodes stand still: the scan has a static length.
         frozen = state.done
         next_state = jax.tree.map(lambda old, new: jnp.where(frozen, old, new), state,
@@ -91,12 +94,12 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
         controls = jnp.where(frozen, 0.0, info["controls"])
         reward = jnp.where(frozen, 0.0, reward)
         out = (next_state.positions, next_state.reached, controls, theta, status, reward,
-               ~frozen)
+               ~frozen, extras)
         return (next_state, history), out
 
     keys = (jax.random.split(key_policy, num_steps),
             None if sense_stream is None else jax.random.split(sense_stream, num_steps))
-    _, (pos, reached, controls, theta, status, rewards, took) = jax.lax.scan(
+    _, (pos, reached, controls, theta, status, rewards, took, extras) = jax.lax.scan(
         body, (state0, history0), keys)
     return Trajectory(
         positions=jnp.concatenate([state0.positions[None], pos]),
@@ -109,6 +112,7 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
         starts=state0.starts,
         obstacles=state0.obstacles,
         length=jnp.sum(took).astype(jnp.int32),
+        outputs=extras,
     )
 
 
@@ -171,6 +175,8 @@ def to_record(traj: Trajectory, params: env.EnvParams) -> dict[str, np.ndarray]:
         "xi": scalar(params.xi),
         "eps": scalar(params.eps),
         "goal_tol": scalar(params.goal_tol),
+        # DESIGN 4's optional keys of the outputs a policy declares beyond the gains.
+        **{key: a(value)[:t, :n] for key, value in traj.outputs.items()},
     }
 
 

@@ -16,6 +16,9 @@ Two kinds of policy fit it (:mod:`jcbf.policies`):
 * any other policy is a callable ``(key, state, sensed=None, tables=None) -> cbf_params``
   (fixed and random CBFs) and gets no graph.
 
+Either gives a :class:`~jcbf.model.cbf_params.CBFParams` (the gains by name, and the
+outputs beyond them the policy declares in ``output_fields``) or just the gains [N, 4].
+
 ``key`` is the policy's randomness for this step and is handed to it untouched: a PRNG
 key, or whatever its ``decide`` takes (PPO's sampler takes the step's normal draws).
 """
@@ -27,7 +30,9 @@ from typing import Any
 import jax
 from flax import struct
 
+from jcbf.common.errors import InputError
 from jcbf.model import env
+from jcbf.model.cbf_params import CBFParams, as_cbf_params, output_fields
 from jcbf.model.perception import Sensed
 from jcbf.model.tables import StepTables, step_tables
 from jcbf.policies import LocalGraph, local_graph
@@ -38,7 +43,8 @@ class Step:
     """What one step of one environment gives every loop.
 
     state: the next EnvState; reward [N]; done []; info: ``env.step``'s dict;
-    cbf_params: what the QPs used (:class:`jcbf.model.cbf_params.CBFParams`);
+    cbf_params: what the QPs used (:class:`~jcbf.model.cbf_params.CBFParams`, whatever
+    form the policy gave: a plain policy may return gains [N, 4]);
     decision: the policy's own output (None for a plain policy); graph: the policy's
     LocalGraph of the state before the step (None for a plain policy); tables: the
     step's StepTables (None when the environment is not capped).
@@ -48,7 +54,7 @@ class Step:
     reward: jax.Array
     done: jax.Array
     info: dict
-    cbf_params: Any
+    cbf_params: CBFParams
     decision: Any
     graph: LocalGraph | None
     tables: StepTables | None
@@ -90,6 +96,12 @@ def policy_step(key, state: env.EnvState, params: env.EnvParams, policy,
     else:
         graph, decision = None, None
         cbf_params = _call(policy, key, state, sensed, tables)
+    cbf_params = as_cbf_params(cbf_params)
+    declared = sorted(field.key for field in output_fields(policy))
+    if sorted(cbf_params.extras) != declared:
+        raise InputError.for_field(
+            "output_fields", f"the policy declares {declared} but outputs "
+            f"{sorted(cbf_params.extras)} beyond the gains")
     next_state, reward, done, info = env.step(state, cbf_params, params, sensed, tables)
     return Step(state=next_state, reward=reward, done=done, info=info,
                 cbf_params=cbf_params, decision=decision, graph=graph, tables=tables)
