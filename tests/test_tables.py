@@ -19,6 +19,7 @@ from jcbf.model import controller, env, qp
 from jcbf.model.tables import TableSpec, collision_check_complete, step_tables
 from jcbf.policies import FixedCBF, OnlineCBF, init
 from jcbf.rollout.scan import rollout
+from jcbf.rollout.step import env_tables
 from jcbf.rollout.team import team_metrics, team_rollout
 from jcbf.scenarios import Scenario, get_scenario, random_scenario
 
@@ -46,8 +47,11 @@ def state_of(params, velocities=None):
 
 
 def controls(params, state, theta=THETA):
+    """The controls of `state`, with the step's tables when params are capped (what
+    jcbf.rollout.step.policy_step passes)."""
     n = params.num_agents
-    return jax.jit(controller.clf_cbf_controls)(state, jnp.broadcast_to(theta, (n, 4)), params)
+    return jax.jit(lambda s, t, p: controller.clf_cbf_controls(s, t, p, None, env_tables(s, p)))(
+        state, jnp.broadcast_to(theta, (n, 4)), params)
 
 
 # Agent 0 at the origin heading east; neighbours at 0.5 (north), 0.7 (north-east) and
@@ -79,7 +83,8 @@ def test_capped_rows_equal_all_rows_when_nothing_is_dropped():
     forced = base.replace(tables=TableSpec(agent_rows=n - 1, obstacle_rows=m))
     state = env.reset(jax.random.PRNGKey(3), base)
     theta = jnp.broadcast_to(THETA, (n, 4))
-    problems = jax.jit(controller.agent_problems)
+    problems = jax.jit(lambda s, t, p: controller.agent_problems(s, t, p, None,
+                                                                   env_tables(s, p)))
     all_rows, cap_rows = problems(state, theta, base), problems(state, theta, forced)
     assert cap_rows.cbf_g.shape[1] == n - 1 + m < all_rows.cbf_g.shape[1]
     for i in range(n):
