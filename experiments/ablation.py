@@ -53,8 +53,9 @@ from jcbf.config import PPOConfig, TrainConfig, to_jsonable
 from jcbf.evaluate import EVAL_FILE, evaluate_and_write
 from jcbf.model import env
 from jcbf.paper.runs import train_or_load
+from jcbf.runs import METRICS_FILE
 from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
-from jcbf.train.run_folder import METRICS_FILE, build_runner
+from jcbf.train.runner import build_runner
 
 TEST_FIRST_SEED = 0
 VALIDATION_FIRST_SEED = 1000

@@ -46,9 +46,9 @@ from jcbf.common.validate import check_int
 from jcbf.config import APGConfig, PolicyConfig, PPOConfig, TrainConfig
 from jcbf.model import env
 from jcbf.plot.style import new_figure, save_png
+from jcbf.runs import METRICS_FILE
 from jcbf.scenarios import get_scenario
-from jcbf.train import apg
-from jcbf.train.run_folder import METRICS_FILE
+from jcbf.train.apg import update as apg
 
 SCENARIOS = ("poc", "narrow_passage")
 ALGOS = ("ppo", "apg")

@@ -301,7 +301,7 @@ class APGConfig:
     num_envs environments per update, each advancing `horizon` steps (auto-reset; the
     gradient stops at window boundaries and at resets); learning rates and the global-norm
     clip of the actor and of the critic; gamma, td_lambda: the critic's TD(lambda) target,
-    computed as PPO's (jcbf.train.losses.compute_gae, truncation bootstrapped);
+    computed as PPO's (jcbf.train.returns.compute_gae, truncation bootstrapped);
     critic_epochs x critic_minibatches Adam steps of the critic per update;
     reward_scale as PPO's.
     """

@@ -132,8 +132,8 @@ def write_untrained_run(path, scenario, policy_config, *, step, num_envs, seed=5
     import dataclasses
 
     from jcbf.config import PPOConfig, TrainConfig
-    from jcbf.train import checkpoint
-    from jcbf.train.run_folder import build_runner, write_run_files
+    from jcbf.runs import checkpoint, write_run_files
+    from jcbf.train.runner import build_runner
 
     config = dataclasses.replace(
         TrainConfig(), scenario=None, scenario_file=f"{scenario.name}.json", updates=step,

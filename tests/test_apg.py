@@ -16,7 +16,8 @@ from jcbf import train
 from jcbf.cli import train as train_cli
 from jcbf.config import APGConfig, PolicyConfig, SolverConfig, TrainConfig
 from jcbf.model import env, qp
-from jcbf.train import apg, checkpoint
+from jcbf.runs import checkpoint
+from jcbf.train.apg import update as apg
 
 # 2 agents crossing near 1 obstacle: their CBF rows bind within a few steps.
 SCENARIO = make_scenario([[-0.8, 0.3], [0.8, -0.3]], [[0.8, 0.3], [-0.8, -0.3]],

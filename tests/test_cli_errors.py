@@ -19,7 +19,7 @@ import pytest
 from jcbf import train as training
 from jcbf.cli import evaluate, plot, rollout, sweep, train
 from jcbf.config import dump_config
-from jcbf.train import checkpoint
+from jcbf.runs import checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 UNWRITABLE = "/proc/jcbf-cannot-write-here"

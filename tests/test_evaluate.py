@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import policies, sweep, train
+from jcbf import policies, runs, sweep
 from jcbf.cli import evaluate
 from jcbf.config import ControllerConfig, TrainConfig, dump_config
 from jcbf.rollout.records import load_rollout, validate_record
@@ -84,7 +84,7 @@ def test_random_policy_uses_the_controller_of_a_given_run(scenario_file, tmp_pat
     run_dir.mkdir()
     config = dataclasses.replace(TrainConfig(), scenario=None, scenario_file="x.json",
                                  controller=ControllerConfig(collision_penalty=2.5))
-    (run_dir / train.CONFIG_FILE).write_text(dump_config(config))
+    (run_dir / runs.CONFIG_FILE).write_text(dump_config(config))
     out = tmp_path / "eval"
     code, captured = _run(["--policy", "random", "--checkpoint", str(run_dir),
                            "--scenario-file", str(scenario_file), "--episodes", "2",

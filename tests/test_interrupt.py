@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import train
+from jcbf import runs
 from jcbf.rollout.records import load_rollout
+from jcbf.runs import checkpoint
 from jcbf.scenarios import write_scenario_file
-from jcbf.train import checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
@@ -97,8 +97,8 @@ def test_sigkill_during_a_checkpoint_write_then_resume_matches_uninterrupted(
                              capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
 
-    a, _, step_a = train.load_policy(straight)
-    b, _, step_b = train.load_policy(broken)
+    a, _, step_a = runs.load_policy(straight)
+    b, _, step_b = runs.load_policy(broken)
     assert step_a == step_b == UPDATES
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

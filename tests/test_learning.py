@@ -17,6 +17,7 @@ from jcbf import rollout, train
 from jcbf.config import TrainConfig
 from jcbf.model import env
 from jcbf.scenarios import get_scenario
+from jcbf.train import ppo
 
 pytestmark = pytest.mark.slow
 
@@ -32,7 +33,7 @@ def test_ppo_learns_poc(tmp_path):
     config = dataclasses.replace(TrainConfig(), updates=60, eval_episodes=0)
     scenario = get_scenario("poc")
     params = env.make_env_params(scenario, config.controller)
-    initial = train.init_runner(jax.random.PRNGKey(config.seed), params, config.ppo,
+    initial = ppo.init_runner(jax.random.PRNGKey(config.seed), params, config.ppo,
                                 config.policy)
     before = _eval(initial.net_params, config, params)
     runner, rows = train.train(config, scenario, tmp_path, progress=False)

@@ -1,4 +1,4 @@
-"""The returns PPO learns from (jcbf.train.losses.gae_inputs + compute_gae): the team
+"""The returns PPO learns from (jcbf.train.ppo.losses.gae_inputs + compute_gae): the team
 return against a hand-written reference loop, the truncation bootstrap against hand
 values, and the bootstrap values that collection stores against the critic itself."""
 
@@ -14,15 +14,16 @@ from conftest import make_scenario
 from jcbf import policies, train
 from jcbf.config import ControllerConfig, PolicyConfig, PPOConfig
 from jcbf.model import env
+from jcbf.train import ppo
 
 GAMMA, LAM = 0.9, 0.95
 
 
 def transitions(reward, value, team_value, end, episode_end, truncation_value,
-                team_truncation_value) -> train.Transition:
+                team_truncation_value) -> ppo.Transition:
     """A rollout buffer holding only what the returns read (the rest is None)."""
     f = lambda x: jnp.asarray(x, jnp.float32)
-    return train.Transition(
+    return ppo.Transition(
         state=None, graph=None, z=None, log_prob=None, active=None,
         value=f(value), team_value=f(team_value), reward=f(reward),
         end=jnp.asarray(end, bool), episode_end=jnp.asarray(episode_end, bool),
@@ -30,7 +31,7 @@ def transitions(reward, value, team_value, end, episode_end, truncation_value,
 
 
 def returns_of(tr, objective, last_values):
-    rewards, values, ends = train.gae_inputs(tr, objective, GAMMA)
+    rewards, values, ends = ppo.gae_inputs(tr, objective, GAMMA)
     return train.compute_gae(rewards, values, ends, jnp.asarray(last_values, jnp.float32),
                              GAMMA, LAM)
 
@@ -116,8 +117,8 @@ ENV_PARAMS = env.make_env_params(SCENARIO, ControllerConfig())
 
 def test_collected_truncation_values_are_the_critic_of_the_reached_state():
     ppo_config = dataclasses.replace(PPO_CONFIG, bootstrap_truncation=True)
-    runner = train.init_runner(jax.random.PRNGKey(1), ENV_PARAMS, ppo_config, POLICY_CONFIG)
-    collect = jax.jit(train.collect, static_argnames=("ppo_config", "policy_config"))
+    runner = ppo.init_runner(jax.random.PRNGKey(1), ENV_PARAMS, ppo_config, POLICY_CONFIG)
+    collect = jax.jit(ppo.collect, static_argnames=("ppo_config", "policy_config"))
     _, tr, episodes = collect(runner, ENV_PARAMS, ppo_config, POLICY_CONFIG)
     truncated = np.asarray(episodes["truncated"])
     assert truncated.any(), "the test needs episodes cut by the time cap"

@@ -13,6 +13,7 @@ from conftest import make_scenario
 from jcbf import train
 from jcbf.config import ControllerConfig, PolicyConfig, PPOConfig
 from jcbf.model import env
+from jcbf.train import ppo
 
 # A small two-agent swap past one obstacle; 5-step episodes, so the 8-step rollouts below
 # cross episode boundaries and exercise the auto-reset.
@@ -83,18 +84,18 @@ def test_clipped_policy_loss_pieces():
     mask = jnp.array([True, True, True, False])
     old = jnp.zeros(4)
     # ratio 1: the loss is -mean(A) over the mask; no KL, nothing clipped.
-    loss, kl, clip_frac = train.clipped_policy_loss(old, old, adv, mask, 0.2)
+    loss, kl, clip_frac = ppo.clipped_policy_loss(old, old, adv, mask, 0.2)
     assert float(loss) == pytest.approx(-(1 - 1 + 2) / 3)
     assert float(kl) == 0.0 and float(clip_frac) == 0.0
     # ratio 1.5 on positive advantages is clipped to 1.2, on negative ones it is not.
     new = jnp.log(jnp.full(4, 1.5))
-    loss, kl, clip_frac = train.clipped_policy_loss(new, old, adv, mask, 0.2)
+    loss, kl, clip_frac = ppo.clipped_policy_loss(new, old, adv, mask, 0.2)
     expected = -(1.2 * 1.0 + 1.5 * -1.0 + 1.2 * 2.0) / 3
     assert float(loss) == pytest.approx(expected, rel=1e-6)
     assert float(kl) == pytest.approx(0.5 - np.log(1.5), rel=1e-5)
     assert float(clip_frac) == 1.0
     # Gradients: zero where the clip is active (A > 0, r > 1 + eps), -A r / n elsewhere.
-    grad = jax.grad(lambda lp: train.clipped_policy_loss(lp, old, adv, mask, 0.2)[0])(new)
+    grad = jax.grad(lambda lp: ppo.clipped_policy_loss(lp, old, adv, mask, 0.2)[0])(new)
     np.testing.assert_allclose(grad, [0.0, 1.5 / 3, 0.0, 0.0], atol=1e-7)
 
 
@@ -105,23 +106,23 @@ def test_clipped_value_loss_hand_computed():
     mask = jnp.array([True, True, False])
     # Entry 0: unclipped (0.5-1)^2 = .25, clipped V 0.2 -> (0.2-1)^2 = .64 -> .64.
     # Entry 1: unclipped 1.21, clipped 0.1 -> 1.21. Entry 2 is masked out.
-    loss = train.clipped_value_loss(value, old, returns, mask, 0.2)
+    loss = ppo.clipped_value_loss(value, old, returns, mask, 0.2)
     assert float(loss) == pytest.approx(0.5 * (0.64 + 1.21) / 2, rel=1e-6)
 
 
 def test_normalize_advantages_ignores_masked_entries():
     adv = jnp.array([1.0, 3.0, 1000.0])
     mask = jnp.array([True, True, False])
-    out = train.normalize_advantages(adv, mask)
+    out = ppo.normalize_advantages(adv, mask)
     np.testing.assert_allclose(out[:2], [-1.0, 1.0], rtol=1e-6)
 
 
 @pytest.fixture(scope="module")
 def runner():
-    return train.init_runner(jax.random.PRNGKey(3), ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
+    return ppo.init_runner(jax.random.PRNGKey(3), ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
 
 
-_jit_rollout = jax.jit(train.collect, static_argnames=("ppo_config", "policy_config"))
+_jit_rollout = jax.jit(ppo.collect, static_argnames=("ppo_config", "policy_config"))
 
 
 def test_initial_clocks_are_staggered_over_the_episode():
@@ -129,7 +130,7 @@ def test_initial_clocks_are_staggered_over_the_episode():
     their episodes end at different updates; positions are those of a fresh reset."""
     params = env.make_env_params(SCENARIO, ControllerConfig(), max_steps=100)
     config = dataclasses.replace(PPO_CONFIG, num_envs=64)
-    fresh = train.init_runner(jax.random.PRNGKey(5), params, config, POLICY_CONFIG)
+    fresh = ppo.init_runner(jax.random.PRNGKey(5), params, config, POLICY_CONFIG)
     clocks = np.asarray(fresh.env_state.t)
     assert clocks.shape == (64,) and clocks.min() >= 0 and clocks.max() < 100
     assert len(np.unique(clocks)) > 32  # 64 uniform draws from 100 values
@@ -170,7 +171,7 @@ def test_loss_ignores_inactive_agent_steps(runner):
     dirty = clean.replace(z=clean.z.at[:, 1].set(7.0),
                           log_prob=clean.log_prob.at[:, 1].set(-50.0),
                           value=clean.value.at[:, 1].set(99.0))
-    grad = jax.grad(lambda p, b: train.ppo_loss(p, b, adv, ret, PPO_CONFIG, POLICY_CONFIG)[0])
+    grad = jax.grad(lambda p, b: ppo.ppo_loss(p, b, adv, ret, PPO_CONFIG, POLICY_CONFIG)[0])
     g_clean, g_dirty = grad(runner.net_params, clean), grad(runner.net_params, dirty)
     for a, b in zip(jax.tree.leaves(g_clean), jax.tree.leaves(g_dirty), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
@@ -191,7 +192,7 @@ def test_update_traces_once_and_keeps_its_types(runner, objective):
 
     def counted(r, p):
         traces.append(1)
-        return train.update(r, p, ppo_config, POLICY_CONFIG)
+        return ppo.update(r, p, ppo_config, POLICY_CONFIG)
 
     step = jax.jit(counted)
     state = runner
@@ -215,8 +216,8 @@ def test_update_traces_once_and_keeps_its_types(runner, objective):
 
 def test_compile_update_caches_executables(runner):
     sharded = train.shard_runner(runner, train.env_mesh())
-    first, _ = train.compile_update(sharded, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
-    again, seconds = train.compile_update(sharded, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
+    first, _ = ppo.compile_update(sharded, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
+    again, seconds = ppo.compile_update(sharded, ENV_PARAMS, PPO_CONFIG, POLICY_CONFIG)
     assert again is first and seconds == 0.0
 
 

@@ -26,10 +26,10 @@ from jcbf.policies import gnn
 from jcbf.rollout.scan import rollout
 from jcbf.rollout.step import policy_step
 from jcbf.scenarios import get_scenario, random_scenario
-from jcbf.train import apg
-from jcbf.train.collect import collect
-from jcbf.train.state import init_runner
-from jcbf.train.update import update as ppo_update
+from jcbf.train.apg import update as apg
+from jcbf.train.ppo.collect import collect
+from jcbf.train.ppo.state import init_runner
+from jcbf.train.ppo.update import update as ppo_update
 
 POLICY = PolicyConfig(hidden=8)
 ROWS = (2, 1)  # K_a, K_o: far fewer than the 11 others and 2 obstacles

@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 from conftest import make_scenario
 
-from jcbf import train
+from jcbf import runs, train
 from jcbf.cli import evaluate as evaluate_cli
 from jcbf.cli import train as train_cli
 from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
 from jcbf.rollout.records import load_rollout, validate_record
+from jcbf.runs import checkpoint
 from jcbf.scenarios import write_scenario_file
-from jcbf.train import checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -42,7 +42,7 @@ def _leaves(runner):
 
 
 def _rows(run_dir: Path):
-    with (run_dir / train.METRICS_FILE).open(newline="") as fh:
+    with (run_dir / runs.METRICS_FILE).open(newline="") as fh:
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS}
                 for r in csv.DictReader(fh)]
 
@@ -238,7 +238,7 @@ TWO_DEVICES = textwrap.dedent("""
             assert sorted(s.device.id for s in shards) == [0, 1]
             assert shards[0].data.shape[0] == 2
         for _ in range(cfg.updates):
-            runner, metrics = train.compiled_update(runner, params, cfg.ppo, cfg.policy)
+            runner, metrics = ppo.compiled_update(runner, params, cfg.ppo, cfg.policy)
         results.append([np.asarray(x) for x in jax.tree.leaves(runner.net_params)])
     err = max(float(np.max(np.abs(a - b))) for a, b in zip(*results))
     print("max_param_diff", err)

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from jcbf import policies as policy
-from jcbf import rollout, scenarios, train
+from jcbf import rollout, scenarios
 from jcbf.bench.costs import cost_figures
 from jcbf.bench.instances import FIXED_THETA, env_params, episode_keys, realistic_problems
 from jcbf.bench.qp import batched_solver
@@ -39,6 +39,7 @@ from jcbf.common.errors import InputError
 from jcbf.common.files import write_json
 from jcbf.config import PolicyConfig, PPOConfig, SolverConfig
 from jcbf.model import env
+from jcbf.train import ppo
 
 BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 # The committed baseline, the default of ``python -m jcbf.bench gates --baseline``.
@@ -101,7 +102,7 @@ def gate_figures(programs=tuple(GATE_SHAPES)) -> dict[str, dict[str, float]]:
         out["qp_batch"] = cost_figures(aot(solve, (problems,))[0])
     if "ppo_update" in programs:
         runner, params = gate_train_runner()
-        update, _ = train.compile_update(runner, params, GATE_PPO, GATE_POLICY)
+        update, _ = ppo.compile_update(runner, params, GATE_PPO, GATE_POLICY)
         out["ppo_update"] = cost_figures(update)
     return out
 
@@ -227,7 +228,7 @@ def compile_checks() -> dict[str, dict[str, Any]]:
         pol._cache_size)
 
     runner, params = gate_train_runner()
-    update, _ = train.compile_update(runner, params, GATE_PPO, GATE_POLICY)
+    update, _ = ppo.compile_update(runner, params, GATE_PPO, GATE_POLICY)
     result = _two_calls(update, lambda: (runner, params), lambda o: (o[0], params))
     next_runner = update(runner, params)[0]
     types = lambda tree: [(x.shape, x.dtype, getattr(x, "weak_type", False))
@@ -242,7 +243,7 @@ def compile_checks() -> dict[str, dict[str, Any]]:
     # device the update returns the env axis as P() (equivalent to P("env") there), so a
     # compile_update call with the returned runner misses the cache. jcbf.train calls the
     # executable directly, which accepts it without compiling (checked above).
-    _, again_s = train.compile_update(next_runner, params, GATE_PPO, GATE_POLICY)
+    _, again_s = ppo.compile_update(next_runner, params, GATE_PPO, GATE_POLICY)
     result["compile_update_cache_hit_for_returned_runner"] = again_s == 0.0
     out["train_update"] = result
     return out

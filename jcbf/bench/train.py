@@ -1,6 +1,6 @@
 """The ``train`` bench: full PPO updates, a profile of one update, and its memory.
 
-* Throughput: agent-steps/s through :func:`jcbf.train.update.compile_update`'s executable
+* Throughput: agent-steps/s through :func:`jcbf.train.ppo.compile_update`'s executable
   (agent-steps per update = num_envs x num_steps x agents; rollout + GAE + epochs x
   minibatches), best of `repeats` calls after a warm-up, compile time apart, one row per
   PPOConfig (the default one and a larger E in ``make bench``).
@@ -37,29 +37,30 @@ from jcbf.common.errors import InputError
 from jcbf.config import PolicyConfig, PPOConfig, SolverConfig, to_jsonable
 from jcbf.model import controller, env, qp
 from jcbf.scenarios import Scenario
+from jcbf.train import ppo
 
 PROFILE_METHOD = (
     "estimate by subtraction from separately-jitted pieces at the update's shapes, run on "
     "the rollout's own states: qp = T scanned batched solves of the [E, N] problems; gnn = "
     "T scanned policy forward passes (+ sample, log-prob) on [E] states; env = T scanned "
-    "vmapped env.step calls minus qp; rollout_other = train.collect - gnn - env.step "
-    "(auto-reset, episode statistics, buffers); ppo = whole update - train.collect (GAE, "
+    "vmapped env.step calls minus qp; rollout_other = ppo.collect - gnn - env.step "
+    "(auto-reset, episode statistics, buffers); ppo = whole update - ppo.collect (GAE, "
     "last value, epochs x minibatches of loss + grad + Adam). Best of repeats each.")
 
 
 def train_runner(params, ppo_config: PPOConfig, policy_config: PolicyConfig, seed: int):
     """A fresh PPO runner for `params`, sharded as jcbf.train places it."""
-    runner = train.init_runner(jax.random.PRNGKey(seed), params, ppo_config, policy_config)
+    runner = ppo.init_runner(jax.random.PRNGKey(seed), params, ppo_config, policy_config)
     return train.shard_runner(runner, train.env_mesh())
 
 
 def bench_train_update(params, ppo_config: PPOConfig, policy_config: PolicyConfig,
                        repeats: int, seed: int = 0):
-    """agent-steps/s through full PPO updates (:func:`jcbf.train.update.compile_update`'s
+    """agent-steps/s through full PPO updates (:func:`jcbf.train.ppo.compile_update`'s
     executable), the update's XLA memory analysis and the process's peak RSS after it.
     Returns (row, runner, seconds per update)."""
     runner = train_runner(params, ppo_config, policy_config, seed)
-    executable, compile_s = train.compile_update(runner, params, ppo_config, policy_config)
+    executable, compile_s = ppo.compile_update(runner, params, ppo_config, policy_config)
     timing, _ = time_compiled(executable, (runner, params), repeats, min_repeat_s=0.0)
     agent_steps = ppo_config.num_envs * ppo_config.num_steps * real_agents(params)
     mem = executable.memory_analysis()
@@ -123,7 +124,7 @@ def profile_update(params, ppo_config: PPOConfig, policy_config: PolicyConfig, r
     """One update split into QP, GNN, env and PPO, by timing separately-jitted pieces at
     the update's shapes on the rollout's own states (an estimate by subtraction):
 
-    * rollout = ``jcbf.train.collect.collect`` alone; ppo = update - rollout (GAE, the
+    * rollout = ``jcbf.train.ppo.collect`` alone; ppo = update - rollout (GAE, the
       last value pass, epochs x minibatches of loss + grad + Adam);
     * qp = the rollout's T batched solves of [E, N] problems, alone;
     * gnn = the rollout's T policy forward passes (+ sample, log-prob), alone;
@@ -134,7 +135,7 @@ def profile_update(params, ppo_config: PPOConfig, policy_config: PolicyConfig, r
     Pieces compiled apart fuse differently from the whole, so the parts need not add up
     exactly; rollout_other absorbs the difference and can come out slightly negative.
     """
-    rollout_c, _ = aot(train.collect, (runner, params), ppo_config=ppo_config,
+    rollout_c, _ = aot(ppo.collect, (runner, params), ppo_config=ppo_config,
                        policy_config=policy_config)
     rollout_t, (_, transitions, _) = time_compiled(rollout_c, (runner, params), repeats, 0.0)
     states = transitions.state
@@ -220,11 +221,11 @@ def update_flops(params, ppo_config: PPOConfig, policy_config: PolicyConfig,
                  runner) -> dict[str, float]:
     """The flops of one PPO update, from its pieces (:data:`ARITHMETIC_METHOD`)."""
     one_step = dataclasses.replace(ppo_config, num_steps=1)
-    collect, _ = aot(train.collect, (runner, params), ppo_config=one_step,
+    collect, _ = aot(ppo.collect, (runner, params), ppo_config=one_step,
                      policy_config=policy_config)
     per_step = flops_of(collect)
     _, transitions, _ = jax.eval_shape(
-        lambda r: train.collect(r, params, ppo_config, policy_config), runner)
+        lambda r: ppo.collect(r, params, ppo_config, policy_config), runner)
     size = ppo_config.num_envs * ppo_config.num_steps // ppo_config.minibatches
     lead = lambda x: jax.ShapeDtypeStruct((size,) + x.shape[2:], x.dtype)
     batch = jax.tree.map(lead, transitions.replace(state=None))
@@ -232,10 +233,10 @@ def update_flops(params, ppo_config: PPOConfig, policy_config: PolicyConfig,
     adv = jax.ShapeDtypeStruct(batch.active.shape, jax.numpy.float32)
     ret = jax.ShapeDtypeStruct(batch.team_value.shape if team else batch.value.shape,
                                jax.numpy.float32)
-    optimizer = train.make_optimizer(ppo_config)
+    optimizer = ppo.make_optimizer(ppo_config)
 
     def minibatch(net_params, opt_state, b, a, r):
-        grads = jax.grad(lambda p: train.ppo_loss(p, b, a, r, ppo_config, policy_config)[0])(
+        grads = jax.grad(lambda p: ppo.ppo_loss(p, b, a, r, ppo_config, policy_config)[0])(
             net_params)
         updates, opt_state = optimizer.update(grads, opt_state, net_params)
         return optax.apply_updates(net_params, updates), opt_state

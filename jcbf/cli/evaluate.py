@@ -21,7 +21,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from jcbf import evaluate
+from jcbf import evaluate, runs
 from jcbf.cli.common import (
     Parser,
     add_qp_rows_arguments,
@@ -36,7 +36,7 @@ from jcbf.common.validate import check_int, seed_range
 from jcbf.config import SOLVERS, ControllerConfig, SolverConfig, to_jsonable
 from jcbf.model import env
 from jcbf.policies import RANDOM_CBF_PERIOD
-from jcbf.train.run_folder import load_policy
+from jcbf.runs import load_policy
 
 POLICIES = ("online", "random")
 # Library fields whose flag is not simply --field-name.
@@ -76,8 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _controller(run_dir: Path | None, args: argparse.Namespace):
     """The run's controller config (or the default one), with --solver and the
     capped-QP flags applied."""
-    from jcbf import train
-    config = ControllerConfig() if run_dir is None else train.read_run_config(run_dir).controller
+    config = ControllerConfig() if run_dir is None else runs.read_run_config(run_dir).controller
     if args.solver is not None:
         config = dataclasses.replace(config, solver=SolverConfig(name=args.solver))
     overrides = controller_overrides_from_args(

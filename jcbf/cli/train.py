@@ -14,7 +14,7 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--aggregation sum|mean|attention] [--algo ppo|apg] [--horizon H] \
         [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
-writes the run folder of :mod:`jcbf.train.run_folder`. ``--resume`` continues from the
+writes the run folder of :mod:`jcbf.runs`. ``--resume`` continues from the
 newest readable checkpoint with the saved config and RNG stream; only ``--updates`` (to
 extend a run) and ``--no-progress`` may differ on resume.
 """
@@ -29,6 +29,7 @@ from pathlib import Path
 
 import jax
 
+from jcbf import runs as run_folder
 from jcbf.cli.common import (
     Parser,
     add_qp_rows_arguments,
@@ -52,11 +53,10 @@ from jcbf.config import (
     TrainConfig,
 )
 from jcbf.evaluate import headline_means
+from jcbf.runs import config_differences
 from jcbf.scenarios import get_scenario
 from jcbf.scenarios.named import SCENARIO_NAMES_HELP
-from jcbf.train import run_folder
 from jcbf.train.loop import check_devices, train
-from jcbf.train.run_folder import config_differences
 
 # Library fields whose flag is not simply --field-name.
 FLAGS = {"bootstrap_truncation": "--truncation"}

@@ -16,7 +16,7 @@ any size, not only the one it was trained on. The random-CBF baseline
                            (:func:`jcbf.plot.write_viewer`)
 
 The command line is :mod:`jcbf.cli.evaluate`; a trained run is read back by
-:func:`jcbf.train.run_folder.load_policy`.
+:func:`jcbf.runs.load_policy`.
 """
 
 from __future__ import annotations

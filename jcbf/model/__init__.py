@@ -57,8 +57,8 @@ implements it; "DESIGN" marks where ``DESIGN.md`` pins down or corrects the pape
                              are a documented variant; ``ego_features=False`` is the paper's).
 ``eq:reward``                :func:`jcbf.model.env.agent_reward` (DESIGN 1 fixes the sign
                              of the navigation term; the collision penalty is optional).
-``eq:expectedDiscounted``    :func:`jcbf.train.losses.compute_gae` and
-                             :func:`jcbf.train.losses.ppo_loss` (PPO on the discounted
+``eq:expectedDiscounted``    :func:`jcbf.train.returns.compute_gae` and
+                             :func:`jcbf.train.ppo.losses.ppo_loss` (PPO on the discounted
                              return). Deviation: each agent's own return and critic, and
                              the time cap cut without a bootstrap, where the paper and
                              DESIGN 1 use the team return with truncation (README,

@@ -72,7 +72,7 @@ from jcbf.paper.seeds import (
     check_disjoint,
     split_seeds,
 )
-from jcbf.train.run_folder import config_differences
+from jcbf.runs import config_differences
 
 __all__ = [
     "FIXED_METHODS", "QUALITY", "SEARCH_FIRST_SEED", "TEST_FIRST_SEED", "TRAIN_SEEDS",

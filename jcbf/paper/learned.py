@@ -31,9 +31,8 @@ from jcbf.paper.runs import TrainedPolicy, log, train_or_load
 from jcbf.paper.scale import Scale, train_config
 from jcbf.plot import plot_quality_curves
 from jcbf.rollout.runner import online_episodes
+from jcbf.runs import METRICS_FILE, checkpoint, load_policies
 from jcbf.scenarios import Scenario
-from jcbf.train import checkpoint
-from jcbf.train.run_folder import METRICS_FILE, load_policies
 
 # The paper's "all agents reach their destinations", as a rate over held-out episodes.
 QUALITY = 0.9

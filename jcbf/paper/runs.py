@@ -12,16 +12,16 @@ import jax
 from jcbf.common.errors import InputError
 from jcbf.common.files import check_writable
 from jcbf.config import ControllerConfig, PolicyConfig, TrainConfig, to_jsonable
-from jcbf.scenarios import Scenario
-from jcbf.train import checkpoint
-from jcbf.train.loop import train
-from jcbf.train.run_folder import (
+from jcbf.runs import (
     CONFIG_FILE,
+    checkpoint,
     config_differences,
     load_policy,
     read_run_config,
     write_run_files,
 )
+from jcbf.scenarios import Scenario
+from jcbf.train.loop import train
 
 
 def log(message: str) -> None:

@@ -15,7 +15,7 @@ JSON lines in and out; :mod:`jcbf.export` writes it as a ``jax.export`` artifact
 
 Layering: jcbf.robot sits above jcbf.train (and below jcbf.bench, jcbf.export,
 jcbf.paper and jcbf.cli) only so that :meth:`RobotController.from_run` can read a run
-folder's checkpoint with :func:`jcbf.train.run_folder.load_policy`, the one reader of
+folder's checkpoint with :func:`jcbf.runs.load_policy`, the one reader of
 that format; it imports it lazily, and everything else here uses jcbf.policies and
 jcbf.model only.
 """

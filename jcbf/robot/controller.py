@@ -157,7 +157,7 @@ class RobotController:
         obstacles. InputError naming ``run_dir`` (or ``step``) when it cannot be read."""
         # jcbf.train knows the checkpoint's layout (an orbax RunnerState); imported here
         # so that a controller built from parameters never loads orbax or optax.
-        from jcbf.train.run_folder import load_policy, read_run_config, run_scenario
+        from jcbf.runs import load_policy, read_run_config, run_scenario
 
         run_dir = Path(run_dir)
         if not run_dir.is_dir():

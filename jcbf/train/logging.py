@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from jcbf.common.files import atomic_write
-from jcbf.train.run_folder import METRICS_FILE
+from jcbf.runs.files import METRICS_FILE
 
 
 class MetricsLog:

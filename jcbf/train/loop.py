@@ -1,10 +1,11 @@
 """The training loop: the host side around the one compiled PPO update.
 
 The host only moves a dict of scalars per update off the device; everything else
-(collection, GAE, PPO epochs) happens inside :func:`jcbf.train.update.update`. It shows
+(collection, GAE, PPO epochs or the APG window) happens inside the update
+(:func:`jcbf.train.ppo.update.update`, :func:`jcbf.train.apg.update.apg_update`). It shows
 a progress bar, appends ``metrics.csv`` and TensorBoard scalars, checkpoints every K
 updates and at the end, and finally draws the learning curve and evaluates the policy
-(:mod:`jcbf.evaluate`) into the run folder (:mod:`jcbf.train.run_folder`).
+(:mod:`jcbf.evaluate`) into the run folder (:mod:`jcbf.runs`).
 
 ``resume=True`` continues from the newest readable checkpoint with the saved config and
 RNG stream, so an interrupted run ends with the same parameters as an uninterrupted one.
@@ -24,12 +25,13 @@ from jcbf.config import TrainConfig
 from jcbf.evaluate import evaluate_and_write
 from jcbf.model import env
 from jcbf.plot import plot_learning_curve
+from jcbf.runs import checkpoint
+from jcbf.runs.files import EVAL_DIR, LEARNING_CURVE_FILE
 from jcbf.scenarios import Scenario
-from jcbf.train import checkpoint
-from jcbf.train.apg import compile_apg_update
+from jcbf.train.apg.update import compile_apg_update
 from jcbf.train.logging import MetricsLog
-from jcbf.train.run_folder import EVAL_DIR, LEARNING_CURVE_FILE, build_runner
-from jcbf.train.update import compile_update
+from jcbf.train.ppo.update import compile_update
+from jcbf.train.runner import build_runner
 
 
 def check_devices(config: TrainConfig) -> int:
@@ -52,8 +54,8 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
     if resume:
         start, runner = checkpoint.restore_latest(mngr, runner)
     elif checkpoint.available_steps(mngr):  # library callers; the CLI checks earlier
-        raise InputError(f"'{run_dir}' already holds checkpoints; pass --resume to "
-                         "continue that run or choose a new --out")
+        raise InputError(f"'{run_dir}' already holds checkpoints; resume it (resume=True) "
+                         "or choose a new run_dir")
 
     if config.algo == "apg":
         update_fn, compile_s = compile_apg_update(runner, env_params, config.apg,

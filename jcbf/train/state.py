@@ -1,30 +1,14 @@
-"""What a PPO run carries from update to update: :class:`RunnerState` (checkpointed whole),
-the rollout buffer's :class:`Transition`, running episode statistics, the optimiser."""
+"""What every trainer carries from update to update: :class:`RunnerState`, checkpointed
+whole (PPO's and APG's differ only in their optimiser states)."""
 
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import optax
 from flax import struct
 
-from jcbf import policies as policy
-from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env
-
-
-@struct.dataclass
-class EpisodeStats:
-    """Running sums of the current episode of each environment (leading axis E).
-
-    team_return [] (raw team reward), path_length [N] (m, up to reaching); whole [] bool:
-    the episode started at step 0 (False for the first, staggered episode of each
-    environment, which :func:`init_runner` cuts short; the logs leave those out).
-    """
-
-    team_return: jax.Array
-    path_length: jax.Array
-    whole: jax.Array
+from jcbf.train.episodes import EpisodeStats
 
 
 @struct.dataclass
@@ -42,68 +26,3 @@ class RunnerState:
     stats: EpisodeStats
     key: jax.Array
     update: jax.Array
-
-
-@struct.dataclass
-class Transition:
-    """One environment-step of the rollout buffer (leading axes [T, E] once stacked).
-
-    state: the EnvState the policy saw; graph: its local graph (what the loss needs, so
-    that no minibatch pass rebuilds a neighbourhood); z [N, 4] pre-squash action;
-    log_prob, value (each agent's critic) [N]; team_value [] (the team critic); reward
-    [N] (scaled); active [N] (the agent acted: real and not yet reached); end [N] (the
-    agent's return ends after this step: it reached its goal, or the episode ended);
-    episode_end [] (the episode ended: every agent reached, or the time cap);
-    truncation_value [N], team_truncation_value []: where the episode was cut by the time
-    cap before the agent (the team) was done, the critic's value of the state reached,
-    else 0 (:func:`jcbf.train.losses.truncated_returns_inputs` bootstraps from it).
-    """
-
-    state: env.EnvState
-    graph: policy.LocalGraph
-    z: jax.Array
-    log_prob: jax.Array
-    value: jax.Array
-    team_value: jax.Array
-    reward: jax.Array
-    active: jax.Array
-    end: jax.Array
-    episode_end: jax.Array
-    truncation_value: jax.Array
-    team_truncation_value: jax.Array
-
-
-def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm),
-                       optax.adam(config.learning_rate, eps=1e-5))
-
-
-def zero_stats(num_envs: int, num_agents: int, whole: bool = True) -> EpisodeStats:
-    return EpisodeStats(team_return=jnp.zeros((num_envs,)),
-                        path_length=jnp.zeros((num_envs, num_agents)),
-                        whole=jnp.full((num_envs,), whole))
-
-
-def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig,
-                policy_config: PolicyConfig) -> RunnerState:
-    """Fresh policy, optimiser and E freshly reset environments, their clocks staggered.
-
-    Each environment's step counter starts uniformly in [0, max_steps), so its first
-    episode is cut short by a random amount. Without this, E environments reset together
-    would time out together, and with T much shorter than an episode every update would see
-    the same phase of every episode (only starts for many updates, then only time-outs).
-    The cut is a truncation, bootstrapped like any other, and the policy has no clock input.
-    """
-    key_net, key_env, key_clock, key_run = jax.random.split(key, 4)
-    del key
-    net_params = policy.init(key_net, env_params, policy_config)
-    opt_state = make_optimizer(ppo_config).init(net_params)
-    env_keys = jax.random.split(key_env, ppo_config.num_envs)
-    env_state = jax.vmap(env.reset, in_axes=(0, None))(env_keys, env_params)
-    clocks = jax.random.randint(key_clock, (ppo_config.num_envs,), 0, env_params.max_steps,
-                                dtype=env_state.t.dtype)
-    env_state = env_state.replace(t=clocks)
-    return RunnerState(net_params=net_params, opt_state=opt_state, env_state=env_state,
-                       stats=zero_stats(ppo_config.num_envs, env_params.num_agents,
-                                        whole=False),
-                       key=key_run, update=jnp.zeros((), jnp.int32))

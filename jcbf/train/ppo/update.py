@@ -3,22 +3,20 @@
 In the spirit of PureJaxRL the whole training step is one jitted function of a named
 pytree, :class:`~jcbf.train.state.RunnerState`:
 
-1. **collect** (:func:`jcbf.train.collect.collect`) -- ``lax.scan`` over ``num_steps``
+1. **collect** (:func:`jcbf.train.ppo.collect.collect`) -- ``lax.scan`` over ``num_steps``
    steps of ``num_envs`` environments (``vmap`` of :func:`jcbf.model.env.step`),
    sampling CBF parameters from the GNN policy, with auto-reset;
 2. **GAE** of the return that ``ppo_config.objective`` maximises
-   (:func:`jcbf.train.losses.gae_inputs`, :func:`jcbf.train.losses.compute_gae`): each
+   (:func:`jcbf.train.ppo.losses.gae_inputs`, :func:`jcbf.train.returns.compute_gae`): each
    agent's with its own critic, or the team's with the team critic of
    :mod:`jcbf.policies.gnn`, bootstrapped where the time cap truncated it;
-3. ``epochs`` x ``minibatches`` of the clipped PPO loss (:func:`jcbf.train.losses.ppo_loss`)
+3. ``epochs`` x ``minibatches`` of the clipped PPO loss (:func:`jcbf.train.ppo.losses.ppo_loss`)
    with value and entropy terms, optimised by optax Adam with global-norm clipping.
 
 The environment axis is sharded over ``jax.devices()`` (:mod:`jcbf.train.sharding`); the
 same program runs unchanged on one device."""
 
 from __future__ import annotations
-
-import time
 
 import jax
 import jax.numpy as jnp
@@ -29,9 +27,13 @@ from jcbf.common.arrays import masked_mean
 from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env
 from jcbf.rollout.step import policy_graph
-from jcbf.train.collect import collect, episode_summary
-from jcbf.train.losses import compute_gae, gae_inputs, ppo_loss
-from jcbf.train.state import RunnerState, make_optimizer
+from jcbf.train.compile import compile_cached
+from jcbf.train.episodes import episode_summary
+from jcbf.train.ppo.collect import collect
+from jcbf.train.ppo.losses import gae_inputs, ppo_loss
+from jcbf.train.ppo.state import make_optimizer
+from jcbf.train.returns import compute_gae
+from jcbf.train.state import RunnerState
 
 
 def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
@@ -39,7 +41,7 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
     """One PPO update: rollout, GAE, epochs x minibatches of clipped PPO + Adam.
 
     Returns (runner, metrics) with metrics a dict of scalars (see
-    :func:`~jcbf.train.collect.episode_summary` and ppo_loss's parts, averaged over the
+    :func:`~jcbf.train.episodes.episode_summary` and ppo_loss's parts, averaged over the
     minibatches of the last epoch).
     Jit with ppo_config and policy_config static (:data:`compiled_update`).
     """
@@ -96,33 +98,8 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
 # update starts.
 compiled_update = jax.jit(update, static_argnames=("ppo_config", "policy_config"))
 
-_EXECUTABLES: dict = {}
-
-
 def compile_update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
                    policy_config: PolicyConfig):
     """(executable, compile seconds) of the PPO update for these shapes, shardings and
     configs (:func:`compile_cached`)."""
     return compile_cached(compiled_update, runner, env_params, ppo_config, policy_config)
-
-
-def compile_cached(jitted, runner: RunnerState, env_params: env.EnvParams, algo_config,
-                   policy_config: PolicyConfig):
-    """(executable, compile seconds) of a jitted update ``(runner, env_params,
-    algo_config, policy_config)`` (the last two static): PPO's here, APG's in
-    :mod:`jcbf.train.apg`.
-
-    Ahead-of-time compiled, so a call with anything else (a changed dtype, a weak type,
-    another sharding) is an error rather than a silent retrace. Executables are cached
-    per process: a resumed run in the same process (tests) does not compile again.
-    """
-    spec = lambda tree: (jax.tree.structure(tree), tuple(
-        (x.shape, x.dtype, getattr(x, "weak_type", False), getattr(x, "sharding", None))
-        for x in jax.tree.leaves(tree)))
-    cache_key = (jitted, spec(runner), spec(env_params), algo_config, policy_config)
-    if cache_key in _EXECUTABLES:
-        return _EXECUTABLES[cache_key], 0.0
-    t0 = time.perf_counter()
-    executable = jitted.lower(runner, env_params, algo_config, policy_config).compile()
-    _EXECUTABLES[cache_key] = executable
-    return executable, time.perf_counter() - t0

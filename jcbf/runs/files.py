@@ -10,8 +10,9 @@
     learning_curve.png
     eval/             evaluation of the final policy (jcbf.evaluate)
 
-The schema lives here, below both the training loop and the evaluation CLI, so that
-neither needs the other to read a run.
+The schema lives here, below the training loop, the evaluation CLI and the robot, so
+that none of them needs another to read a run (:mod:`jcbf.runs.policy` reads its trained
+policy).
 """
 
 from __future__ import annotations
@@ -19,16 +20,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import jax
-
 from jcbf.common.errors import InputError
 from jcbf.common.files import write_json
 from jcbf.config import TrainConfig, to_jsonable, train_config_from_dict
-from jcbf.model import env
 from jcbf.scenarios import Scenario, load_scenario_file, scenario_to_json
-from jcbf.train import checkpoint
-from jcbf.train.sharding import env_mesh, shard_runner
-from jcbf.train.state import init_runner
 
 CONFIG_FILE = "config.json"
 SCENARIO_FILE = "scenario.json"
@@ -63,62 +58,6 @@ def run_scenario(run_dir: Path) -> Scenario:
     if not path.exists():
         raise InputError(f"'{run_dir}' is not a run folder: it has no {SCENARIO_FILE}")
     return load_scenario_file(path)
-
-
-def build_runner(config: TrainConfig, env_params: env.EnvParams, mesh=None):
-    """The initial RunnerState of a config, sharded over the mesh's devices."""
-    if config.algo == "apg":
-        from jcbf.train.apg import init_apg_runner  # the APG trainer's own optimisers
-
-        runner = init_apg_runner(jax.random.PRNGKey(config.seed), env_params, config.apg,
-                                 config.policy)
-    else:
-        runner = init_runner(jax.random.PRNGKey(config.seed), env_params, config.ppo,
-                             config.policy)
-    return shard_runner(runner, env_mesh() if mesh is None else mesh)
-
-
-def has_checkpoints(run_dir: Path) -> bool:
-    """Whether the run folder holds at least one checkpoint."""
-    if not (run_dir / checkpoint.CHECKPOINT_DIR).is_dir():
-        return False
-    return bool(checkpoint.available_steps(checkpoint.manager(run_dir, create=False)))
-
-
-def load_policy(run_dir: Path, step: int | None = None):
-    """(net_params, policy_config, step) from a run folder's checkpoint (default newest).
-
-    Errors name the field ``step`` (the checkpoint asked for) or the run folder."""
-    loading = load_policies(run_dir, [step])
-    try:
-        return next(loading)
-    finally:
-        loading.close()  # closes the checkpoint manager now, not at garbage collection
-
-
-def load_policies(run_dir: Path, steps):
-    """:func:`load_policy` of each of `steps` (None: the newest), one after the other,
-    building the restore target (the config's initial runner) once for all of them."""
-    config = read_run_config(run_dir)
-    scenario = run_scenario(run_dir)
-    env_params = env.make_env_params(scenario, config.controller)
-    target = build_runner(config, env_params)
-    ckpt_dir = run_dir / checkpoint.CHECKPOINT_DIR
-    if not ckpt_dir.is_dir():
-        raise InputError(f"'{run_dir}' has no {checkpoint.CHECKPOINT_DIR}/ folder")
-    mngr = checkpoint.manager(run_dir, create=False)
-    try:
-        for step in steps:
-            if step is None:
-                step, runner = checkpoint.restore_latest(mngr, target)
-            else:
-                if step not in checkpoint.available_steps(mngr):
-                    raise InputError.for_field("step", f"{step}: no such checkpoint; "
-                                               f"available: {checkpoint.available_steps(mngr)}")
-                step, runner = checkpoint.restore_step(mngr, step, target)
-            yield runner.net_params, config.policy, step
-    finally:
-        mngr.close()
 
 
 def _flatten(tree: dict, prefix: str = "") -> dict:

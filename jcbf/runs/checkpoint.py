@@ -19,13 +19,14 @@ from jcbf.common.errors import InputError
 CHECKPOINT_DIR = "checkpoints"
 
 
-def manager(run_dir: str | Path, max_to_keep: int = 3, create: bool = True
-            ) -> ocp.CheckpointManager:
-    """The CheckpointManager of a run folder (its ``checkpoints/`` subfolder)."""
+def manager(run_dir: str | Path, max_to_keep: int = 3, create: bool = True,
+            item_handlers=None) -> ocp.CheckpointManager:
+    """The CheckpointManager of a run folder (its ``checkpoints/`` subfolder);
+    item_handlers: orbax's, for a partial restore (:mod:`jcbf.runs.policy`)."""
     directory = Path(run_dir).resolve() / CHECKPOINT_DIR
     options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create,
                                            enable_async_checkpointing=False)
-    return ocp.CheckpointManager(directory, options=options)
+    return ocp.CheckpointManager(directory, options=options, item_handlers=item_handlers)
 
 
 def save(mngr: ocp.CheckpointManager, step: int, runner) -> None:
@@ -71,3 +72,10 @@ def restore_latest(mngr: ocp.CheckpointManager, target):
             continue
         return step, runner
     raise InputError(f"no readable checkpoint in '{mngr.directory}' (tried steps {steps})")
+
+
+def has_checkpoints(run_dir: Path) -> bool:
+    """Whether the run folder holds at least one checkpoint."""
+    if not (run_dir / CHECKPOINT_DIR).is_dir():
+        return False
+    return bool(available_steps(manager(run_dir, create=False)))

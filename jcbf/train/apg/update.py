@@ -14,7 +14,7 @@ started inside the window (0 otherwise) and V the team critic, whose parameters 
 fixed in J. The gradient stops at the window's start (the carried state) and at every
 reset; an episode cut by the time cap is bootstrapped with V of the state it reached, one
 that ended with every agent at its goal is not. The critic then regresses on TD(lambda)
-targets of the window's rewards, computed as PPO's (:func:`jcbf.train.losses.compute_gae`),
+targets of the window's rewards, computed as PPO's (:func:`jcbf.train.returns.compute_gae`),
 with its own Adam and clip. Both optimisers are in ``RunnerState.opt_state`` as
 ``{"actor": ..., "critic": ...}``.
 
@@ -41,10 +41,10 @@ from jcbf.config import APGConfig, PolicyConfig
 from jcbf.model import controller as ctrl
 from jcbf.model import env, qp
 from jcbf.rollout.step import env_tables, policy_graph, policy_step
-from jcbf.train.collect import episode_summary, restart_done, track_episodes
-from jcbf.train.losses import compute_gae
-from jcbf.train.state import RunnerState, zero_stats
-from jcbf.train.update import compile_cached
+from jcbf.train.compile import compile_cached
+from jcbf.train.episodes import episode_summary, restart_done, track_episodes, zero_stats
+from jcbf.train.returns import compute_gae
+from jcbf.train.state import RunnerState
 
 # Top-level parameter groups of jcbf.policies.gnn.ActorCritic.
 ACTOR_KEYS = ("actor", "actor_mean", "log_std")
@@ -76,7 +76,7 @@ def optimizers(config: APGConfig):
 def init_apg_runner(key: jax.Array, env_params: env.EnvParams, config: APGConfig,
                     policy_config: PolicyConfig) -> RunnerState:
     """Fresh policy, both optimisers and E environments with staggered clocks (as
-    :func:`jcbf.train.state.init_runner` does for PPO, and for the same reason)."""
+    :func:`jcbf.train.ppo.state.init_runner` does for PPO, and for the same reason)."""
     key_net, key_env, key_clock, key_run = jax.random.split(key, 4)
     net_params = policy.init(key_net, env_params, policy_config)
     actor, critic = split_params(net_params)
@@ -248,5 +248,5 @@ compiled_apg_update = jax.jit(apg_update, static_argnames=("config", "policy_con
 def compile_apg_update(runner: RunnerState, env_params: env.EnvParams, config: APGConfig,
                        policy_config: PolicyConfig):
     """(executable, compile seconds), ahead of time and cached per process, as PPO's
-    (:func:`jcbf.train.update.compile_cached`)."""
+    (:func:`jcbf.train.compile.compile_cached`)."""
     return compile_cached(compiled_apg_update, runner, env_params, config, policy_config)

@@ -1,8 +1,9 @@
 """The pure pieces of PPO: advantages and losses, with shapes in their docstrings.
 
-:func:`compute_gae` (generalised advantage estimation, Schulman et al. 2016),
-the clipped surrogate and value losses (Schulman et al. 2017) and :func:`ppo_loss`, the
-objective of one minibatch. Every mean is over the *active* agent-steps only
+The inputs of generalised advantage estimation (:func:`gae_inputs`; the estimator
+itself, shared with APG, is :func:`jcbf.train.returns.compute_gae`), the clipped
+surrogate and value losses (Schulman et al. 2017) and :func:`ppo_loss`, the objective of
+one minibatch. Every mean is over the *active* agent-steps only
 (:func:`jcbf.common.arrays.masked_mean`)."""
 
 from __future__ import annotations
@@ -13,30 +14,7 @@ import jax.numpy as jnp
 from jcbf import policies as policy
 from jcbf.common.arrays import masked_mean
 from jcbf.config import PolicyConfig, PPOConfig
-from jcbf.train.state import Transition
-
-
-def compute_gae(rewards: jax.Array, values: jax.Array, terminals: jax.Array,
-                last_values: jax.Array, gamma: float, gae_lambda: float):
-    """Generalised advantage estimates, scanning backwards over time (axis 0).
-
-    rewards, values, terminals: [T, ...]; last_values: [...] (value of the state after
-    the last step). ``terminals[t]`` = the return ends after step t: no bootstrap from
-    ``values[t + 1]`` (which then belongs to a new episode).
-    Returns (advantages, returns), both [T, ...], returns = advantages + values.
-    """
-    not_end = 1.0 - terminals.astype(values.dtype)
-
-    def backwards(carry, x):
-        next_advantage, next_value = carry
-        reward, value, cont = x
-        delta = reward + gamma * next_value * cont - value
-        advantage = delta + gamma * gae_lambda * cont * next_advantage
-        return (advantage, value), advantage
-
-    init = (jnp.zeros_like(last_values), last_values)
-    _, advantages = jax.lax.scan(backwards, init, (rewards, values, not_end), reverse=True)
-    return advantages, advantages + values
+from jcbf.train.ppo.state import Transition
 
 
 def clipped_policy_loss(log_prob, old_log_prob, advantages, mask, clip_eps):
