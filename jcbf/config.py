@@ -234,6 +234,21 @@ class PolicyConfig:
         return AGENT_EDGE_FEATURES[v], OBSTACLE_EDGE_FEATURES[v], EGO_FEATURES[v]
 
 
+def check_single_cap(controller: ControllerConfig, policy: PolicyConfig) -> None:
+    """One cap on an agent's neighbours, never two: the capped QP's tables
+    (controller.qp_agent_rows / qp_obstacle_rows) are also the policy's edges, so a
+    policy neighbour limit (max_agent_neighbours / max_obstacle_neighbours) beside them
+    is refused, naming the field."""
+    if controller.qp_agent_rows is None:
+        return
+    for name in ("max_agent_neighbours", "max_obstacle_neighbours"):
+        if getattr(policy, name) is not None:
+            raise InputError.for_field(
+                f"policy.{name}", f"must be None when the QP is capped (controller."
+                f"qp_agent_rows = {controller.qp_agent_rows}): the tables are the policy's "
+                f"edges too, one cap for both; got {getattr(policy, name)!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
     """PPO hyper-parameters. Frozen and hashable: static under jit.
@@ -362,6 +377,7 @@ class TrainConfig:
         for name in ("updates", "checkpoint_every", "keep_checkpoints"):
             check_int(name, getattr(self, name), 1)
         check_int("eval_episodes", self.eval_episodes, 0)
+        check_single_cap(self.controller, self.policy)
 
     @property
     def objective(self) -> str:

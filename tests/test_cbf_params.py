@@ -75,7 +75,7 @@ def _play(policy, steps=120):
     return params, jax.jit(lambda k: rollout(k, params, policy, steps))(jax.random.PRNGKey(0))
 
 
-def test_zero_margin_is_the_plain_gains_bit_for_bit_and_is_recorded():
+def test_zero_margin_is_the_plain_gains_bit_for_bit_and_is_recorded(tmp_path):
     gains = jnp.array([1.0, 1.0, 1.0, 1.0])
     params, plain = _play(lambda key, state, *a, **k: jnp.broadcast_to(
         gains, (state.positions.shape[0], 4)))
@@ -85,6 +85,18 @@ def test_zero_margin_is_the_plain_gains_bit_for_bit_and_is_recorded():
     validate_record(record)
     assert record["radius_margins"].shape == record["feasible"].shape
     assert "radius_margins" not in to_record(plain, params)
+    # The plot picks the declared output up: one more panel, the margins traced.
+    from matplotlib.image import imread
+
+    from jcbf.plot.rollout import output_trace, plot_rollout
+    values, label = output_trace(record, "radius_margins")
+    assert label == "radius margins"
+    active = ~record["reached"][:-1]
+    np.testing.assert_array_equal(values[active], 0.0)
+    assert np.all(np.isnan(values[~active]))
+    tall = imread(plot_rollout(record, tmp_path / "marked.png")).shape[0]
+    plain_png = plot_rollout(to_record(plain, params), tmp_path / "plain.png")
+    assert tall > imread(plain_png).shape[0]
     bad = dict(record, radius_margins=record["radius_margins"][:, :1])
     with pytest.raises(InputError, match="radius_margins"):
         validate_record(bad)

@@ -16,9 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from jcbf import train as training
 from jcbf.cli import evaluate, plot, rollout, sweep, train
-from jcbf.config import dump_config
 from jcbf.runs import checkpoint
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,16 +43,17 @@ def files(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def corrupt_run(tmp_path_factory):
-    """A real run folder (the tiny training of tests/test_train.py) whose every
-    checkpoint is damaged."""
-    from test_train import CONFIG, SCENARIO
+    """A run folder as jcbf.train writes it (config, scenario, a checkpoint of the
+    runner; conftest.write_untrained_run, no update compiled) whose every checkpoint
+    file is damaged."""
+    from conftest import make_scenario, write_untrained_run
+
+    from jcbf.config import PolicyConfig
 
     run_dir = tmp_path_factory.mktemp("corrupt")
-    training.train(CONFIG, SCENARIO, run_dir, progress=False)
-    (run_dir / training.CONFIG_FILE).write_text(dump_config(CONFIG))
-    from jcbf.scenarios import scenario_to_json
-
-    (run_dir / training.SCENARIO_FILE).write_text(json.dumps(scenario_to_json(SCENARIO)))
+    scenario = make_scenario([[-1.0, 0.0], [1.0, 0.0]], [[1.0, 0.0], [-1.0, 0.0]],
+                             [[0.0, 1.5]], name="tiny")
+    write_untrained_run(run_dir, scenario, PolicyConfig(hidden=8), step=2, num_envs=2)
     for path in (run_dir / checkpoint.CHECKPOINT_DIR).rglob("*"):
         if path.is_file() and path.stat().st_size > 0 and "metadata" not in path.name:
             path.write_bytes(b"\0garbage")

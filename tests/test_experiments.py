@@ -361,6 +361,9 @@ def _check_fair_results(results: dict, fixed_methods: set[str]) -> None:
     assert seed_entry["time_to_quality"]["threshold"] == ex.QUALITY
 
 
+# End to end (minutes with a cold compile cache): `make test-slow`. The fast suite keeps
+# test_poc_script as the scripts' smoke and unit-tests the library pieces above.
+@pytest.mark.slow
 def test_feasibility_script(run_dir, tmp_path):
     out = tmp_path / "feasibility"
     # One scenario keeps the test fast; `make experiments` runs them all.
@@ -391,6 +394,9 @@ def test_feasibility_script(run_dir, tmp_path):
     assert len(rows) == 4 and all(len(r) == 4 + len(ex.FAIR_METRICS) for r in rows)
 
 
+# End to end (minutes with a cold compile cache): `make test-slow`. The fast suite keeps
+# test_poc_script as the scripts' smoke and unit-tests the library pieces above.
+@pytest.mark.slow
 def test_generalization_script(run_dir, tmp_path):
     out = tmp_path / "generalization"
     assert _script("generalization").main(["--quick", "--run", str(run_dir),
@@ -505,6 +511,9 @@ def test_box_singularity_script(tmp_path, capsys):
     assert "--angles" in capsys.readouterr().err
 
 
+# End to end (minutes with a cold compile cache): `make test-slow`. The fast suite keeps
+# test_poc_script as the scripts' smoke and unit-tests the library pieces above.
+@pytest.mark.slow
 def test_robustness_script(run_dir, tmp_path):
     out = tmp_path / "robustness"
     robustness = _script("robustness")

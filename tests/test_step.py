@@ -110,18 +110,34 @@ def _reference_rollout(key, params, net, config, num_steps):
     return outs
 
 
-@pytest.mark.parametrize("name", ["poc", "narrow_passage", "generalization"])
-def test_rollout_is_the_hand_written_loop_bit_for_bit(name):
-    params = env.make_env_params(get_scenario(name))
-    net = policies.init(jax.random.PRNGKey(1), params, POLICY)
-    online = policies.OnlineCBF(net, params, POLICY, deterministic=False)
-    key, steps = jax.random.PRNGKey(7), 24
-    traj = jax.jit(lambda k: rollout(k, params, online, steps))(key)
-    positions, controls, theta, rewards = jax.jit(
-        lambda k: _reference_rollout(k, params, net, POLICY, steps))(key)
-    for got, want in ((traj.positions[1:], positions), (traj.controls, controls),
-                      (traj.cbf_params, theta), (traj.rewards, rewards)):
-        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+# The three layouts padded to one shape, so that each program compiles once for all.
+LAYOUTS = ("poc", "narrow_passage", "generalization")
+
+
+def _padded_params():
+    scenarios = [get_scenario(name) for name in LAYOUTS]
+    n = max(s.num_agents for s in scenarios)
+    m = max(s.num_obstacles for s in scenarios)
+    return [env.make_env_params(s, num_agents=n, num_obstacles=m) for s in scenarios]
+
+
+def test_rollouts_are_the_hand_written_loop_bit_for_bit():
+    """poc, narrow_passage and generalization: the scan built on the step function and
+    the hand-written loop, same trajectories, bit for bit."""
+    all_params = _padded_params()
+    net = policies.init(jax.random.PRNGKey(1), all_params[0], POLICY)
+    steps = 24
+    ours = jax.jit(lambda k, p: rollout(
+        k, p, policies.OnlineCBF(net, p, POLICY, deterministic=False), steps))
+    theirs = jax.jit(lambda k, p: _reference_rollout(k, p, net, POLICY, steps))
+    for name, params in zip(LAYOUTS, all_params, strict=True):
+        key = jax.random.PRNGKey(7)
+        traj = ours(key, params)
+        positions, controls, theta, rewards = theirs(key, params)
+        assert np.any(np.asarray(controls) != 0.0), name
+        for got, want in ((traj.positions[1:], positions), (traj.controls, controls),
+                          (traj.cbf_params, theta), (traj.rewards, rewards)):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want), err_msg=name)
 
 
 def test_ppo_collect_is_the_hand_written_loop_bit_for_bit():
@@ -136,9 +152,9 @@ def test_ppo_collect_is_the_hand_written_loop_bit_for_bit():
     def reference(r):
         graphs = jax.vmap(policies.local_graph, in_axes=(0, None, None))
         apply = jax.vmap(policies.apply_graph, in_axes=(None, 0, None))
-        s, key = r.env_state, r.key
-        zs, rewards = [], []
-        for _ in range(ppo.num_steps):
+
+        def one(carry, _):
+            s, key = carry
             key, key_action, key_reset = jax.random.split(key, 3)
             out = apply(r.net_params, graphs(s, params, POLICY), POLICY)
             z = policies.sample(key_action, out.mean, out.log_std)
@@ -146,11 +162,11 @@ def test_ppo_collect_is_the_hand_written_loop_bit_for_bit():
                 s, policies.to_cbf_params(z), params)
             fresh = jax.vmap(env.reset, in_axes=(0, None))(
                 jax.random.split(key_reset, ppo.num_envs), params)
-            s = jax.tree.map(lambda a, b, d=done: jnp.where(
-                d.reshape(d.shape + (1,) * (b.ndim - 1)), a, b), fresh, s)
-            zs.append(z)
-            rewards.append(reward * ppo.reward_scale)
-        return jnp.stack(zs), jnp.stack(rewards)
+            s = jax.tree.map(lambda a, b: jnp.where(
+                done.reshape(done.shape + (1,) * (b.ndim - 1)), a, b), fresh, s)
+            return (s, key), (z, reward * ppo.reward_scale)
+
+        return jax.lax.scan(one, (r.env_state, r.key), None, length=ppo.num_steps)[1]
 
     z, rewards = jax.jit(reference)(runner)
     np.testing.assert_array_equal(np.asarray(transitions.z), np.asarray(z))

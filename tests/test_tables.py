@@ -255,3 +255,48 @@ def test_perception_with_a_cap_is_refused():
         state.obstacles, perception.perception_params(PerceptionConfig()))
     with pytest.raises(ValueError, match="perception"):
         controller.clf_cbf_controls(state, jnp.broadcast_to(THETA, (5, 4)), params, sensed)
+
+
+def test_covering_rows_hand_values_and_a_dense_packing():
+    """204 agent rows at sigma = 2 m, r = 0.15 m (floor((2.15 / 0.15)^2) - 1); a
+    hexagonal packing of touching agents (the densest there is) around agent 0 has
+    fewer neighbours within sigma than that; obstacles: the most any neighbourhood can
+    hold."""
+    from jcbf.model.tables import covering_cell_capacity, covering_rows
+    pitch = 0.3  # touching disks of radius 0.15
+    ij = np.array([(i, j) for i in range(-10, 11) for j in range(-10, 11)], float)
+    hexagonal = np.stack([pitch * (ij[:, 0] + 0.5 * ij[:, 1]),
+                          pitch * np.sqrt(3) / 2 * ij[:, 1]], axis=1)
+    order = np.argsort(np.linalg.norm(hexagonal, axis=1))
+    hexagonal = hexagonal[order]
+    scenario = layout(starts=hexagonal, goals=hexagonal + 40.0,
+                      obstacles=[[20.0, 0.0], [21.0, 0.0], [24.5, 0.0], [40.0, 40.0]])
+    agents, obstacles = covering_rows(scenario, 2.0)
+    assert agents == 204
+    inside = np.sum(np.linalg.norm(hexagonal[1:], axis=1) <= 2.0)
+    assert 150 < inside <= agents
+    # 20 and 21 share a neighbourhood, 24.5 is within 2 (2 + 0.5) = 5 of 20 too.
+    assert obstacles == 3
+    # A sigma x sigma cell of the packing holds no more than the capacity.
+    cell = np.all((hexagonal >= 0.0) & (hexagonal < 2.0), axis=1).sum()
+    assert cell <= covering_cell_capacity(scenario, 2.0, obstacles)
+
+
+def test_large_teams_get_the_covering_cap_by_default_and_all_keeps_every_row():
+    import argparse
+    import io
+
+    from jcbf.cli.common import default_cap
+    from jcbf.scenarios import random_scenario
+    big, small = random_scenario(300, 10, 0), random_scenario(16, 2, 0)
+    out = io.StringIO()
+    config = default_cap(ControllerConfig(), big, argparse.Namespace(qp_rows=None), out)
+    assert (config.qp_agent_rows, config.neighbour_backend) == (204, "cells")
+    assert "300 agents" in out.getvalue() and "--qp-rows all" in out.getvalue()
+    params = env.make_env_params(big, config)
+    assert params.tables is not None and params.tables.agent_rows == 204
+    for scenario, given in ((small, None), (big, "all"), (big, "8,4")):
+        out = io.StringIO()
+        kept = default_cap(ControllerConfig(), scenario, argparse.Namespace(qp_rows=given),
+                           out)
+        assert kept == ControllerConfig() and out.getvalue() == ""

@@ -115,7 +115,7 @@ def test_corrupt_latest_checkpoint_falls_back_to_the_previous_one(uninterrupted,
 def test_training_refuses_a_folder_with_checkpoints_unless_resuming(uninterrupted):
     from jcbf.common.errors import InputError
 
-    with pytest.raises(InputError, match="--resume"):
+    with pytest.raises(InputError, match="already holds checkpoints.*resume=True"):
         train.train(CONFIG, SCENARIO, uninterrupted[0], progress=False)
 
 

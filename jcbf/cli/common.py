@@ -4,12 +4,14 @@ capped-QP flags."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import sys
 from collections.abc import Callable, Mapping
 
 from jcbf.common.errors import InputError
 from jcbf.config import NEIGHBOUR_BACKENDS
+from jcbf.model.tables import covering_cell_capacity, covering_rows
 from jcbf.scenarios import Scenario, get_scenario, random_scenario_name
 from jcbf.scenarios.named import SCENARIO_NAMES_HELP
 
@@ -159,12 +161,16 @@ def add_qp_rows_arguments(parser: argparse.ArgumentParser) -> None:
     (ControllerConfig.qp_agent_rows / qp_obstacle_rows, neighbour_backend,
     cell_capacity). They all default to None, so that
     :func:`controller_overrides_from_args` can tell which were given."""
-    group = parser.add_argument_group("capped QP (default: a row for every neighbour)")
+    group = parser.add_argument_group(
+        "capped QP (default: a row for every neighbour, except for teams too large for "
+        "that: then a cap that covers every neighbour a collision-free step can have)")
     # A string, parsed by controller_overrides_from_args: a bad value is a one-line error.
     group.add_argument("--qp-rows", default=None, metavar="KA,KO",
                        help="keep each agent's KA agent and KO obstacle neighbours of "
                             "smallest clearance only: 1 + KA + KO + 4 QP rows (integers "
-                            ">= 1; default: every neighbour)")
+                            ">= 1), or 'all': a row for every agent and obstacle, at any "
+                            "team size (default: every neighbour, or for large teams the "
+                            "covering cap, which the command announces)")
     group.add_argument("--neighbour-backend", choices=NEIGHBOUR_BACKENDS, default=None,
                        help="neighbour-table search of the capped QP: dense (default, top-k "
                             "over all pairs) or cells (cell list, O(N K))")
@@ -173,7 +179,9 @@ def add_qp_rows_arguments(parser: argparse.ArgumentParser) -> None:
                             "(>= 1; default max(8, 2 K))")
 
 
-def _parse_qp_rows(text: str) -> tuple[int, int]:
+def _parse_qp_rows(text: str) -> tuple[int | None, int | None]:
+    if text.strip() == "all":
+        return None, None
     parts = text.split(",")
     try:
         rows = tuple(int(part) for part in parts)
@@ -182,8 +190,29 @@ def _parse_qp_rows(text: str) -> tuple[int, int]:
     if len(rows) != 2 or min(rows) < 1:
         raise InputError.for_field(
             "--qp-rows", f"must be two integers >= 1, KA,KO (agent and obstacle rows), "
-            f"got {text!r}")
+            f"or 'all', got {text!r}")
     return rows
+
+
+def default_cap(config, scenario, args: argparse.Namespace, out=None):
+    """`config` with the covering cap (:func:`jcbf.model.tables.covering_rows`, on the
+    cell list, :func:`jcbf.model.tables.covering_cell_capacity`) when neither --qp-rows
+    nor the config caps the QP and the team is larger than that cap: then every QP keeps
+    every neighbour a collision-free step can have, in O(N K), instead of N + M rows.
+    Says so on `out` (stderr) when it applies it. ``--qp-rows all`` keeps every row."""
+    if args.qp_rows is not None or config.qp_agent_rows is not None:
+        return config
+    agents, obstacles = covering_rows(scenario, config.sigma)
+    if agents >= scenario.num_agents - 1 and obstacles >= scenario.num_obstacles:
+        return config
+    capacity = covering_cell_capacity(scenario, config.sigma, obstacles)
+    print(f"note: {scenario.num_agents} agents: each QP keeps the {agents} agent and "
+          f"{obstacles} obstacle neighbours of smallest clearance (--qp-rows "
+          f"{agents},{obstacles}, no collision-free step has more; cell list of "
+          f"{capacity} per cell); --qp-rows all keeps a row for every agent",
+          file=sys.stderr if out is None else out)
+    return dataclasses.replace(config, qp_agent_rows=agents, qp_obstacle_rows=obstacles,
+                               neighbour_backend="cells", cell_capacity=capacity)
 
 
 def controller_overrides_from_args(args: argparse.Namespace,
@@ -194,6 +223,7 @@ def controller_overrides_from_args(args: argparse.Namespace,
     (and a `base_capped` config, a saved run's, say) they are an InputError naming the
     flag. Values are range-checked by ControllerConfig (cli_main names the flag)."""
     fields = {}
+    every_row = args.qp_rows is not None and args.qp_rows.strip() == "all"
     if args.qp_rows is not None:
         fields["qp_agent_rows"], fields["qp_obstacle_rows"] = _parse_qp_rows(args.qp_rows)
     for flag, dest in (("--neighbour-backend", "neighbour_backend"),
@@ -201,7 +231,7 @@ def controller_overrides_from_args(args: argparse.Namespace,
         value = getattr(args, dest)
         if value is None:
             continue
-        if args.qp_rows is None and not base_capped:
+        if (args.qp_rows is None and not base_capped) or every_row:
             raise InputError.for_field(flag, "applies to a capped QP only; use it with "
                                              "--qp-rows KA,KO")
         fields[dest] = value

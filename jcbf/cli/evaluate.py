@@ -28,6 +28,7 @@ from jcbf.cli.common import (
     add_scenario_arguments,
     cli_main,
     controller_overrides_from_args,
+    default_cap,
     scenario_from_args,
 )
 from jcbf.common.errors import InputError
@@ -104,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     meta = {"checkpoint": None if run_dir is None else str(run_dir), "scenario": scenario.name}
     if args.policy == "online":
         net_params, policy_config, step = load_policy(run_dir, args.step)
-        config = _controller(run_dir, args)
+        config = default_cap(_controller(run_dir, args), scenario, args)
         env_params = env.make_env_params(scenario, config)
         result = evaluate.evaluate_and_write(
             net_params, policy_config, env_params, seeds, out_dir,
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
             deterministic=not args.stochastic, figures=args.figures, html=args.html)
     else:
         step = None
-        config = _controller(run_dir, args)
+        config = default_cap(_controller(run_dir, args), scenario, args)
         env_params = env.make_env_params(scenario, config)
         result = evaluate.evaluate_random_and_write(
             env_params, seeds, out_dir, meta={**meta, "controller": to_jsonable(config)},

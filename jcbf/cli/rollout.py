@@ -28,6 +28,7 @@ from jcbf.cli.common import (
     add_scenario_arguments,
     cli_main,
     controller_overrides_from_args,
+    default_cap,
     scenario_from_args,
 )
 from jcbf.common.errors import InputError
@@ -99,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     controller = controller_overrides_from_args(args)
     check_writable(args.out, "rollout file")
     scenario = scenario_from_args(args)
-    config = ControllerConfig(solver=SolverConfig(name=args.solver), **controller)
+    config = default_cap(ControllerConfig(solver=SolverConfig(name=args.solver), **controller),
+                         scenario, args)
     params = env.make_env_params(scenario, config, max_steps=args.max_steps)
     num_steps = int(params.max_steps)
 

@@ -25,6 +25,7 @@ from jcbf.cli.common import (
     add_scenario_arguments,
     cli_main,
     controller_overrides_from_args,
+    default_cap,
     scenario_from_args,
 )
 from jcbf.common.errors import InputError
@@ -121,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         raise InputError(f"--out '{out}' exists and is not a folder")
     check_writable(out / OUTPUT_FILES["sweep"], "sweep output (--out)")
     scenario = scenario_from_args(args)
-    config = ControllerConfig(solver=SolverConfig(name=args.solver), **controller)
+    config = default_cap(ControllerConfig(solver=SolverConfig(name=args.solver), **controller),
+                         scenario, args)
     paths = {name: out / fname for name, fname in OUTPUT_FILES.items()}
 
     # The resolved configuration first, so that even a crashed run says what it was.

@@ -36,6 +36,7 @@ from jcbf.cli.common import (
     add_random_layout_arguments,
     cli_main,
     controller_overrides_from_args,
+    default_cap,
     scenario_name_from_args,
 )
 from jcbf.common.errors import InputError
@@ -209,6 +210,10 @@ def main(argv: list[str] | None = None) -> int:
         config = config_from_args(args, TrainConfig())
         scenario = get_scenario(config.scenario if config.scenario_file is None else None,
                                 config.scenario_file)
+        # The policy's neighbour limit is the one cap when it is set (never both).
+        if config.policy.max_agent_neighbours is None:
+            config = dataclasses.replace(
+                config, controller=default_cap(config.controller, scenario, args))
         check_devices(config)
         check_writable(run_dir / run_folder.CONFIG_FILE, "run folder")
         if run_folder.has_checkpoints(run_dir):  # refuse before overwriting that run's config

@@ -21,6 +21,7 @@ import numpy as np
 from flax import struct
 
 from jcbf.common.arrays import safe_norm
+from jcbf.common.errors import InputError
 from jcbf.config import ControllerConfig, SolverConfig
 from jcbf.model.controller import clf_cbf_controls
 from jcbf.model.graph import pairwise_offsets
@@ -100,7 +101,9 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
     n_pad = n if num_agents is None else num_agents
     m_pad = m if num_obstacles is None else num_obstacles
     if n_pad < n or m_pad < m:
-        raise ValueError(f"cannot pad {n} agents / {m} obstacles down to {n_pad} / {m_pad}")
+        raise InputError.for_field(
+            "num_agents" if n_pad < n else "num_obstacles",
+            f"cannot pad {n} agents / {m} obstacles down to {n_pad} / {m_pad}")
     far = 1e3 * (1 + np.arange(max(n_pad - n, 0) + max(m_pad - m, 0)))[:, None] * [1.0, 0.0]
     far_agents, far_obstacles = far[: n_pad - n], far[n_pad - n:] + [0.0, 1e3]
     f32 = lambda x: jnp.asarray(x, jnp.float32)

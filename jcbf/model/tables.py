@@ -24,6 +24,7 @@ import numpy as np
 from flax import struct
 
 from jcbf.common.arrays import safe_norm
+from jcbf.common.errors import InputError
 from jcbf.model import neighbours
 from jcbf.model.neighbours import Candidates, NeighbourTable
 
@@ -104,12 +105,54 @@ def table_spec(config, starts: np.ndarray, goals: np.ndarray, obstacles: np.ndar
         agent_cell=float(config.sigma), obstacle_cell=float(config.sigma) + largest)
 
 
+def covering_rows(scenario, sigma: float) -> tuple[int, int]:
+    """(K_a, K_o): table sizes that no agent's neighbourhood can exceed in `scenario`
+    (a :class:`jcbf.scenarios.Scenario`) while no two agents overlap, so that a cap of
+    this size never truncates a collision-free step (and every solve is still certified
+    against the rows it would drop, :func:`jcbf.model.controller.clf_cbf_controls`).
+
+    * Agents: the disks of the other agents within sigma of agent i lie, disjoint, in the
+      disk of radius sigma + r around it (r the smallest agent radius), with i's own:
+      at most ``floor(((sigma + r) / r)^2) - 1`` of them (204 at sigma = 2 m, r = 0.15 m).
+    * Obstacles: two obstacles in one neighbourhood have centres within 2 (sigma + R_max)
+      (+ twice the largest displacement of the obstacle perturbation) of each other, so
+      no neighbourhood holds more than the most obstacles any obstacle has within that
+      distance (itself included).
+
+    Both are capped by the team's own sizes (N - 1, M)."""
+    n, m = scenario.num_agents, scenario.num_obstacles
+    r = float(np.min(scenario.agent_radii))
+    agents = min(n - 1, int(math.floor(((sigma + r) / r) ** 2)) - 1)
+    if m == 0:
+        return max(agents, 1), 1
+    reach = (2.0 * (sigma + float(np.max(scenario.obstacle_radii)))
+             + 2.0 * math.sqrt(2.0) * float(np.max(scenario.obstacle_perturb)))
+    centres = np.asarray(scenario.obstacles, float)
+    # Counted obstacle by obstacle, O(M^2 / chunk) memory at most.
+    most = 0
+    for start in range(0, m, 1024):
+        block = centres[start:start + 1024]
+        near = np.linalg.norm(block[:, None, :] - centres[None, :, :], axis=-1) <= reach
+        most = max(most, int(near.sum(axis=1).max()))
+    return max(agents, 1), max(min(m, most), 1)
+
+
+def covering_cell_capacity(scenario, sigma: float, obstacle_rows: int) -> int:
+    """Items per cell of the cell list that no cell exceeds while no two agents overlap:
+    agents with centres in a sigma x sigma cell lie, disjoint, in a (sigma + 2 r) square,
+    at most ``(sigma + 2 r)^2 / (pi r^2)`` of them; an obstacle cell holds at most the
+    obstacles of one neighbourhood (`obstacle_rows`, :func:`covering_rows`)."""
+    r = float(np.min(scenario.agent_radii))
+    agents = int(math.floor((sigma + 2.0 * r) ** 2 / (math.pi * r * r)))
+    return max(agents, obstacle_rows, 1)
+
+
 def step_tables(state, params) -> StepTables:
     """The tables of `state` (jcbf.model.env.EnvState) under ``params.tables``
     (jcbf.model.env.EnvParams, which must be capped). O(N K) with the cell list."""
     spec: TableSpec = params.tables
     if spec is None:
-        raise ValueError("step_tables needs capped EnvParams (ControllerConfig."
+        raise InputError("step_tables needs capped EnvParams (ControllerConfig."
                          "qp_agent_rows / qp_obstacle_rows set)")
     cells = spec.backend == "cells"
     agents, agent_cand = neighbours.agent_search(

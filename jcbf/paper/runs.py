@@ -100,8 +100,8 @@ def train_or_load(config: TrainConfig, scenario: Scenario, run_dir: str | Path,
             diff = []  # more updates: extend the run, as `jcbf.train --resume --updates` does
         if diff:
             raise InputError(f"'{run_dir}' holds a run with another config ({', '.join(diff)} "
-                             f"differ); remove it, choose another --out, or pass --run "
-                             f"{run_dir} to use it as it is")
+                             f"differ); remove it, write to another folder, or use it as "
+                             f"it is (an existing run given as the experiment's run)")
         steps = []
         if (run_dir / checkpoint.CHECKPOINT_DIR).is_dir():
             mngr = checkpoint.manager(run_dir, create=False)

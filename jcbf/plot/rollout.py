@@ -21,6 +21,7 @@ from matplotlib.colors import Normalize
 from matplotlib.lines import Line2D
 
 from jcbf.config import CBF_PARAM_NAMES
+from jcbf.model.cbf_params import RECORD_OUTPUTS
 from jcbf.plot.layout import draw_layout, fit_limits, layout_handles
 from jcbf.plot.style import (
     CMAP,
@@ -61,6 +62,9 @@ def plot_rollout(
     the positions where an agent's QP was infeasible. Right, top: zeta_a (solid) and zeta_o
     (dashed) per agent on a log axis over [0.1, 10]; bottom: eta_a and eta_o over [1, 2].
     Parameter traces stop once the agent has reached its goal (it no longer uses them).
+    Below them, one panel per output beyond the gains that the record holds (DESIGN 4's
+    optional keys, :data:`jcbf.model.cbf_params.RECORD_OUTPUTS`), by
+    :func:`draw_output_trace`.
     """
     record = record_arrays(record)
     positions = record["positions"].astype(float)  # [T+1, N, 2]
@@ -74,11 +78,15 @@ def plot_rollout(
     t_max = t_plus_1 - 1
     colors = agent_colors(n)
 
-    fig = new_figure((13.0, 7.0))
-    grid = fig.add_gridspec(2, 2, width_ratios=(1.5, 1.0))
+    outputs = [key for key in RECORD_OUTPUTS if key in record]  # declared by the policy
+    fig = new_figure((13.0, 7.0 + 2.5 * len(outputs)))
+    grid = fig.add_gridspec(2 + len(outputs), 2, width_ratios=(1.5, 1.0))
     ax_traj = fig.add_subplot(grid[:, 0])
     ax_zeta = fig.add_subplot(grid[0, 1])
     ax_eta = fig.add_subplot(grid[1, 1], sharex=ax_zeta)
+    for row, key in enumerate(outputs):
+        draw_output_trace(fig.add_subplot(grid[2 + row, 1], sharex=ax_zeta), record, key,
+                          colors)
 
     # Trajectories.
     draw_layout(ax_traj, positions[0], goals, obstacles, agent_radii, obstacle_radii, colors)
@@ -110,6 +118,36 @@ def plot_rollout(
 
     draw_param_traces(ax_zeta, ax_eta, record, colors)
     return save_png(fig, out_path)
+
+
+def output_trace(record: Mapping[str, np.ndarray], key: str) -> tuple[np.ndarray, str]:
+    """([T, N] per-agent values, label) of an output beyond the gains, NaN once the agent
+    reached its goal: a scalar as it is; ``clf_targets`` as the offset's length from the
+    goal (m); a per-edge output as the agent's mean over its non-zero entries."""
+    values = np.asarray(record[key], float)
+    per, _ = RECORD_OUTPUTS[key]
+    if key == "clf_targets":
+        values = np.linalg.norm(values - np.asarray(record["goals"], float)[None], axis=-1)
+        label = "CLF target offset (m)"
+    elif per == "edge":
+        real = values != 0.0
+        values = np.where(real.any(axis=-1), np.sum(values, axis=-1)
+                          / np.maximum(real.sum(axis=-1), 1), np.nan)
+        label = f"{key} (mean over edges)"
+    else:
+        label = key.replace("_", " ")
+    return np.where(~record["reached"][:-1], values, np.nan), label
+
+
+def draw_output_trace(ax, record: Mapping[str, np.ndarray], key: str, colors,
+                      lw: float = 1.4) -> None:
+    """Every agent's trace of the record's output `key` (:func:`output_trace`)."""
+    values, label = output_trace(record, key)
+    times = np.arange(values.shape[0], dtype=float)
+    for i in range(values.shape[1]):
+        ax.plot(times, values[:, i], color=colors[i], lw=lw)
+    ax.set_ylabel(label)
+    ax.set_xlabel("time step")
 
 
 def draw_param_traces(ax_zeta, ax_eta, record: Mapping[str, np.ndarray], colors,

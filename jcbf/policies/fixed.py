@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jcbf.common.errors import InputError
 from jcbf.common.validate import check_number
 from jcbf.config import ETA_RANGE, ZETA_RANGE
 
@@ -62,7 +63,7 @@ class RandomCBF:
 def check_period(period) -> int:
     """RandomCBF's period: an int >= 1."""
     if isinstance(period, bool) or not isinstance(period, int | np.integer) or period < 1:
-        raise ValueError(f"period must be an int >= 1, got {period!r}")
+        raise InputError.for_field("period", f"must be an int >= 1, got {period!r}")
     return int(period)
 
 
