@@ -103,8 +103,9 @@ def test_train_or_load_reuses_a_complete_run(run_dir):
 
 def test_train_or_load_refuses_another_config(run_dir):
     other = dataclasses.replace(CONFIG, ppo=dataclasses.replace(CONFIG.ppo, num_envs=8))
-    with pytest.raises(InputError, match=r"ppo\.num_envs.*--run"):
+    with pytest.raises(InputError, match=r"^run: .*ppo\.num_envs") as info:
         ex.train_or_load(other, SCENARIO, run_dir, progress=False)
+    assert info.value.field == "run"  # the experiment scripts' CLI names it --run
     assert ex.config_differences(CONFIG, other) == ["ppo.num_envs"]
     fewer = dataclasses.replace(CONFIG, updates=1)
     with pytest.raises(InputError, match="updates"):

@@ -99,9 +99,10 @@ def train_or_load(config: TrainConfig, scenario: Scenario, run_dir: str | Path,
         if diff == ["updates"] and config.updates > saved.updates:
             diff = []  # more updates: extend the run, as `jcbf.train --resume --updates` does
         if diff:
-            raise InputError(f"'{run_dir}' holds a run with another config ({', '.join(diff)} "
-                             f"differ); remove it, write to another folder, or use it as "
-                             f"it is (an existing run given as the experiment's run)")
+            raise InputError.for_field(
+                "run", f"'{run_dir}' holds a run with another config ({', '.join(diff)} "
+                "differ); remove it, write to another folder, or give that folder as the "
+                "run to use it as it is", sep=": ")
         steps = []
         if (run_dir / checkpoint.CHECKPOINT_DIR).is_dir():
             mngr = checkpoint.manager(run_dir, create=False)
