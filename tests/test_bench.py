@@ -127,6 +127,10 @@ def test_latency_percentiles_by_hand():
     assert stats["p99_ms"] == pytest.approx(2.0 + 0.01 * 8.0)
 
 
+# End to end (~50 s cold): `make test-slow`. The bench's CLI keeps its fast smokes
+# (test_bench_robot_quick, test_qp_exact.py::test_bench_qp_cli); bench scale's loop is
+# jcbf.rollout.step.policy_step, unit-tested in test_step.py.
+@pytest.mark.slow
 def test_bench_scale_quick(tmp_path, capsys):
     """The scale bench at tiny sizes: its rows, its goals, and XLA's flops of one step
     (deterministic) growing linearly with N, O(N K), not as N^2."""

@@ -28,6 +28,9 @@ def _rollout(tmp_path, capsys, name, *extra):
     return json.loads(captured.out.strip().splitlines()[-1]), records.load_rollout(out)
 
 
+# End to end on the CLI: `make test-slow`. The backends' agreement is unit-tested in
+# test_tables.py (test_capped_team_rollout_dense_equals_cells) and test_neighbours.py.
+@pytest.mark.slow
 def test_rollout_with_capped_rows_dense_and_cells_agree(tmp_path, capsys):
     printed, dense = _rollout(tmp_path, capsys, "dense", "--qp-rows", "3,1")
     assert printed["steps"] == 5

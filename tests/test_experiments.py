@@ -300,6 +300,9 @@ def test_plots(tmp_path):
 # ---------------------------------------------------------------------------------------
 
 
+# End to end (~50 s cold): `make test-slow`. test_box_singularity_script stays the
+# scripts' fast smoke; the library pieces are unit-tested above.
+@pytest.mark.slow
 def test_poc_script(run_dir, tmp_path, capsys):
     out = tmp_path / "poc"
     assert _script("poc").main(["--quick", "--run", str(run_dir), "--out", str(out)]) == 0

@@ -493,6 +493,9 @@ def test_random_cbf_rollouts_match_single_rollouts(params):
         rollout.random_cbf_rollouts(keys, policy_keys, params, NUM_STEPS, period=0)
 
 
+# The random policy through the CLI: `make test-slow`. test_cli_writes_record_and_prints_metrics
+# stays the rollout CLI's fast smoke; RandomCBF rollouts are unit-tested above.
+@pytest.mark.slow
 def test_cli_random_policy(tmp_path, tiny_file, capsys):
     out = tmp_path / "r.npz"
     code = rollout_cli.main(["--scenario-file", str(tiny_file), "--policy", "random", "--seed",

@@ -232,6 +232,9 @@ def test_collision_free_ranking_of_a_hand_made_sweep_json(tmp_path):
         sweep.best_index(summary, "collision-free", tolerance=-1.0)
 
 
+# End to end on the CLI: `make test-slow`. test_cli_writes_every_output stays the
+# sweep CLI's fast smoke; the collision-free ranking is unit-tested above.
+@pytest.mark.slow
 def test_collision_free_sweep_on_the_cli(tmp_path, scenario_file):
     """The default rank: sweep.json's best_by_rank agrees with re-ranking its own entries,
     best.json names the rank, and every collision-free index really has no deep overlap."""

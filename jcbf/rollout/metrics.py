@@ -160,27 +160,32 @@ def episode_metrics(
     pct_speed = masked_mean(per_agent_speed, jnp.any(moving, axis=0))
     infeasible_rate = masked_mean((~feasible).astype(jnp.float32), moving)
 
-    # Pairwise clearances at every valid time.
+    # Pairwise clearances at every valid time, one time step at a time (lax.map), so that
+    # memory is O(N^2) rather than O(T N^2): at 1,024 agents and 500 steps the whole
+    # [T+1, N (N - 1) / 2] array of gaps would take gigabytes.
     i_idx, j_idx = np.triu_indices(n, k=1)  # static: pairs i < j
-    aa_gap = (
-        safe_norm(positions[:, i_idx] - positions[:, j_idx])
-        - (agent_radii[i_idx] + agent_radii[j_idx])[None]
-    )  # [T+1, P]
-    aa_valid = time_valid[:, None] & (agent_mask[i_idx] & agent_mask[j_idx])[None]
-    ao_gap = (
-        safe_norm(positions[:, :, None, :] - obstacles[None, None, :, :])
-        - (agent_radii[:, None] + obstacle_radii[None, :])[None]
-    )  # [T+1, N, M]
-    ao_valid = time_valid[:, None, None] & (agent_mask[:, None] & obstacle_mask[None, :])[None]
-    count_below = lambda depth: (jnp.sum(aa_valid & (aa_gap < -depth))
-                                 + jnp.sum(ao_valid & (ao_gap < -depth)))
-    collisions = count_below(0.0)
-    deep_collisions = count_below(DEEP_COLLISION_DEPTH)
+    pair_radii = agent_radii[i_idx] + agent_radii[j_idx]  # [P]
+    pair_real = agent_mask[i_idx] & agent_mask[j_idx]  # [P]
+    obstacle_radii_sum = agent_radii[:, None] + obstacle_radii[None, :]  # [N, M]
+    obstacle_real = agent_mask[:, None] & obstacle_mask[None, :]  # [N, M]
     big = jnp.float32(NO_PAIR_CLEARANCE)
-    min_clearance = jnp.minimum(
-        jnp.min(jnp.where(aa_valid, aa_gap, big), initial=big),
-        jnp.min(jnp.where(ao_valid, ao_gap, big), initial=big),
-    )
+
+    def gaps_at(args):
+        p_t, valid_t = args  # [N, 2], []
+        aa_gap = safe_norm(p_t[i_idx] - p_t[j_idx]) - pair_radii  # [P]
+        aa_valid = valid_t & pair_real
+        ao_gap = safe_norm(p_t[:, None, :] - obstacles[None, :, :]) - obstacle_radii_sum
+        ao_valid = valid_t & obstacle_real
+        count_below = lambda depth: (jnp.sum(aa_valid & (aa_gap < -depth))
+                                     + jnp.sum(ao_valid & (ao_gap < -depth)))
+        least = jnp.minimum(jnp.min(jnp.where(aa_valid, aa_gap, big), initial=big),
+                            jnp.min(jnp.where(ao_valid, ao_gap, big), initial=big))
+        return count_below(0.0), count_below(DEEP_COLLISION_DEPTH), least
+
+    below, deep_below, least = jax.lax.map(gaps_at, (positions, time_valid))
+    collisions = jnp.sum(below)
+    deep_collisions = jnp.sum(deep_below)
+    min_clearance = jnp.min(least, initial=big)
 
     # First time every real agent is in.
     all_in = jnp.all(reached | ~agent_mask[None, :], axis=1) & time_valid  # [T+1]
