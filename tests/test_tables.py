@@ -258,43 +258,49 @@ def test_perception_with_a_cap_is_refused():
 
 
 def test_covering_rows_hand_values_and_a_dense_packing():
-    """204 agent rows at sigma = 2 m, r = 0.15 m (floor((2.15 / 0.15)^2) - 1); a
-    hexagonal packing of touching agents (the densest there is) around agent 0 has
-    fewer neighbours within sigma than that; obstacles: the most any neighbourhood can
-    hold."""
-    from jcbf.model.tables import covering_cell_capacity, covering_rows
+    """The packing bound: 204 at sigma = 2 m, r = 0.15 m (floor((2.15 / 0.15)^2) - 1),
+    and a hexagonal packing of touching agents (the densest there is) has fewer within
+    sigma of its centre. The agent rows: twice the most neighbours at a start or goal
+    (hand-counted), never above the bound; obstacles: the most one neighbourhood holds."""
+    from jcbf.model.tables import covering_cell_capacity, covering_rows, packing_bound
     pitch = 0.3  # touching disks of radius 0.15
     ij = np.array([(i, j) for i in range(-10, 11) for j in range(-10, 11)], float)
     hexagonal = np.stack([pitch * (ij[:, 0] + 0.5 * ij[:, 1]),
                           pitch * np.sqrt(3) / 2 * ij[:, 1]], axis=1)
-    order = np.argsort(np.linalg.norm(hexagonal, axis=1))
-    hexagonal = hexagonal[order]
-    scenario = layout(starts=hexagonal, goals=hexagonal + 40.0,
-                      obstacles=[[20.0, 0.0], [21.0, 0.0], [24.5, 0.0], [40.0, 40.0]])
-    agents, obstacles = covering_rows(scenario, 2.0)
-    assert agents == 204
+    hexagonal = hexagonal[np.argsort(np.linalg.norm(hexagonal, axis=1))]
+    dense = layout(starts=hexagonal, goals=hexagonal + 40.0,
+                   obstacles=[[20.0, 0.0], [21.0, 0.0], [24.5, 0.0], [40.0, 40.0]])
+    assert packing_bound(dense, 2.0) == 204
     inside = np.sum(np.linalg.norm(hexagonal[1:], axis=1) <= 2.0)
-    assert 150 < inside <= agents
-    # 20 and 21 share a neighbourhood, 24.5 is within 2 (2 + 0.5) = 5 of 20 too.
+    assert 150 < inside <= 204
+    agents, obstacles = covering_rows(dense, 2.0)
+    assert agents == 204  # twice the packing's count, capped by the bound
+    # 20 and 21 share a neighbourhood, 24.5 is within 2 (2 + 0.3) = 4.6 of 20 too.
     assert obstacles == 3
-    # A sigma x sigma cell of the packing holds no more than the capacity.
     cell = np.all((hexagonal >= 0.0) & (hexagonal < 2.0), axis=1).sum()
-    assert cell <= covering_cell_capacity(scenario, 2.0, obstacles)
+    assert cell <= covering_cell_capacity(dense, 2.0, obstacles)
+    # A line of agents 1.5 m apart: each sees its two neighbours within 2 m.
+    line = np.stack([1.5 * np.arange(10.0), np.zeros(10)], axis=1)
+    sparse = layout(starts=line, goals=line + [0.0, 5.0])
+    assert covering_rows(sparse, 2.0) == (4, 1)
 
 
-def test_large_teams_get_the_covering_cap_by_default_and_all_keeps_every_row():
+def test_large_teams_get_the_density_cap_by_default_and_all_keeps_every_row():
     import argparse
     import io
 
     from jcbf.cli.common import default_cap
+    from jcbf.model.tables import LARGE_TEAM, covering_rows
     from jcbf.scenarios import random_scenario
-    big, small = random_scenario(300, 10, 0), random_scenario(16, 2, 0)
+    big, small = random_scenario(LARGE_TEAM + 44, 10, 0), random_scenario(LARGE_TEAM, 2, 0)
     out = io.StringIO()
     config = default_cap(ControllerConfig(), big, argparse.Namespace(qp_rows=None), out)
-    assert (config.qp_agent_rows, config.neighbour_backend) == (204, "cells")
-    assert "300 agents" in out.getvalue() and "--qp-rows all" in out.getvalue()
+    rows = covering_rows(big, 2.0)
+    assert (config.qp_agent_rows, config.qp_obstacle_rows) == rows
+    assert config.neighbour_backend == "cells" and rows[0] < big.num_agents - 1
+    assert f"{big.num_agents} agents" in out.getvalue() and "--qp-rows all" in out.getvalue()
     params = env.make_env_params(big, config)
-    assert params.tables is not None and params.tables.agent_rows == 204
+    assert params.tables is not None and params.tables.agent_rows == rows[0]
     for scenario, given in ((small, None), (big, "all"), (big, "8,4")):
         out = io.StringIO()
         kept = default_cap(ControllerConfig(), scenario, argparse.Namespace(qp_rows=given),

@@ -11,7 +11,12 @@ from collections.abc import Callable, Mapping
 
 from jcbf.common.errors import InputError
 from jcbf.config import NEIGHBOUR_BACKENDS
-from jcbf.model.tables import covering_cell_capacity, covering_rows
+from jcbf.model.tables import (
+    DENSITY_HEADROOM,
+    LARGE_TEAM,
+    covering_cell_capacity,
+    covering_rows,
+)
 from jcbf.scenarios import Scenario, get_scenario, random_scenario_name
 from jcbf.scenarios.named import SCENARIO_NAMES_HELP
 
@@ -162,15 +167,15 @@ def add_qp_rows_arguments(parser: argparse.ArgumentParser) -> None:
     cell_capacity). They all default to None, so that
     :func:`controller_overrides_from_args` can tell which were given."""
     group = parser.add_argument_group(
-        "capped QP (default: a row for every neighbour, except for teams too large for "
-        "that: then a cap that covers every neighbour a collision-free step can have)")
+        "capped QP (default: a row for every neighbour; teams of more than 256 agents "
+        "get a cap from the layout's density, which the command announces)")
     # A string, parsed by controller_overrides_from_args: a bad value is a one-line error.
     group.add_argument("--qp-rows", default=None, metavar="KA,KO",
                        help="keep each agent's KA agent and KO obstacle neighbours of "
                             "smallest clearance only: 1 + KA + KO + 4 QP rows (integers "
                             ">= 1), or 'all': a row for every agent and obstacle, at any "
-                            "team size (default: every neighbour, or for large teams the "
-                            "covering cap, which the command announces)")
+                            "team size (default: every neighbour; above 256 agents a cap "
+                            "from the layout's density, which the command announces)")
     group.add_argument("--neighbour-backend", choices=NEIGHBOUR_BACKENDS, default=None,
                        help="neighbour-table search of the capped QP: dense (default, top-k "
                             "over all pairs) or cells (cell list, O(N K))")
@@ -195,22 +200,25 @@ def _parse_qp_rows(text: str) -> tuple[int | None, int | None]:
 
 
 def default_cap(config, scenario, args: argparse.Namespace, out=None):
-    """`config` with the covering cap (:func:`jcbf.model.tables.covering_rows`, on the
-    cell list, :func:`jcbf.model.tables.covering_cell_capacity`) when neither --qp-rows
-    nor the config caps the QP and the team is larger than that cap: then every QP keeps
-    every neighbour a collision-free step can have, in O(N K), instead of N + M rows.
-    Says so on `out` (stderr) when it applies it. ``--qp-rows all`` keeps every row."""
-    if args.qp_rows is not None or config.qp_agent_rows is not None:
+    """`config` with the default cap of a large team when neither --qp-rows nor the
+    config caps the QP and the team has more than LARGE_TEAM (256) agents: the tables of
+    :func:`jcbf.model.tables.covering_rows` on a cell list sized by
+    :func:`jcbf.model.tables.covering_cell_capacity`, so that each QP has O(K) rows
+    instead of N + M and a step costs O(N K). Says so on `out` (stderr) when it applies
+    it. ``--qp-rows all`` keeps DESIGN's every-row program."""
+    if (args.qp_rows is not None or config.qp_agent_rows is not None
+            or scenario.num_agents <= LARGE_TEAM):
         return config
     agents, obstacles = covering_rows(scenario, config.sigma)
     if agents >= scenario.num_agents - 1 and obstacles >= scenario.num_obstacles:
         return config
     capacity = covering_cell_capacity(scenario, config.sigma, obstacles)
-    print(f"note: {scenario.num_agents} agents: each QP keeps the {agents} agent and "
+    print(f"note: {scenario.num_agents} agents: each QP keeps its {agents} agent and "
           f"{obstacles} obstacle neighbours of smallest clearance (--qp-rows "
-          f"{agents},{obstacles}, no collision-free step has more; cell list of "
-          f"{capacity} per cell); --qp-rows all keeps a row for every agent",
-          file=sys.stderr if out is None else out)
+          f"{agents},{obstacles}: {DENSITY_HEADROOM}x the most any agent has at its start "
+          f"or goal, every obstacle a neighbourhood can hold); fuller tables are "
+          f"truncated and each solve is certified against the rows it drops; "
+          f"--qp-rows all keeps a row for every agent", file=sys.stderr if out is None else out)
     return dataclasses.replace(config, qp_agent_rows=agents, qp_obstacle_rows=obstacles,
                                neighbour_backend="cells", cell_capacity=capacity)
 

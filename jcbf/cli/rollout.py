@@ -21,6 +21,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jcbf.cli.common import (
     Parser,
@@ -115,6 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     result.update(scenario=scenario.name, seed=args.seed, solver=args.solver,
                   policy=args.policy, steps=int(traj.length), wall_s=round(seconds, 3),
                   out=args.out)
+    if params.tables is not None:  # what the cap approximated, per real agent-step
+        steps = max(int(traj.length), 1) * scenario.num_agents
+        result.update(qp_rows=[params.tables.agent_rows, params.tables.obstacle_rows],
+                      truncated_rate=float(np.sum(traj.truncated)) / steps,
+                      uncertified_rate=float(np.sum(traj.uncertified)) / steps)
     if theta is not None:
         result["cbf_params"] = [float(v) for v in theta]
     else:

@@ -105,36 +105,61 @@ def table_spec(config, starts: np.ndarray, goals: np.ndarray, obstacles: np.ndar
         agent_cell=float(config.sigma), obstacle_cell=float(config.sigma) + largest)
 
 
-def covering_rows(scenario, sigma: float) -> tuple[int, int]:
-    """(K_a, K_o): table sizes that no agent's neighbourhood can exceed in `scenario`
-    (a :class:`jcbf.scenarios.Scenario`) while no two agents overlap, so that a cap of
-    this size never truncates a collision-free step (and every solve is still certified
-    against the rows it would drop, :func:`jcbf.model.controller.clf_cbf_controls`).
+# Teams of more agents than this get a cap by default on the command line
+# (jcbf.cli.common.default_cap; --qp-rows all keeps every row), which keeps this many
+# times the most neighbours any agent has at its start or goal.
+LARGE_TEAM = 256
+DENSITY_HEADROOM = 2
 
-    * Agents: the disks of the other agents within sigma of agent i lie, disjoint, in the
-      disk of radius sigma + r around it (r the smallest agent radius), with i's own:
-      at most ``floor(((sigma + r) / r)^2) - 1`` of them (204 at sigma = 2 m, r = 0.15 m).
-    * Obstacles: two obstacles in one neighbourhood have centres within 2 (sigma + R_max)
-      (+ twice the largest displacement of the obstacle perturbation) of each other, so
-      no neighbourhood holds more than the most obstacles any obstacle has within that
-      distance (itself included).
 
-    Both are capped by the team's own sizes (N - 1, M)."""
-    n, m = scenario.num_agents, scenario.num_obstacles
+def packing_bound(scenario, sigma: float) -> int:
+    """The most other agents within sigma of an agent while no two overlap: their disks
+    lie, disjoint, in the disk of radius sigma + r around it (r the smallest agent
+    radius), with the agent's own, so at most ``floor(((sigma + r) / r)^2) - 1`` of them
+    (204 at sigma = 2 m, r = 0.15 m)."""
     r = float(np.min(scenario.agent_radii))
-    agents = min(n - 1, int(math.floor(((sigma + r) / r) ** 2)) - 1)
+    return int(math.floor(((sigma + r) / r) ** 2)) - 1
+
+
+def _most_within(points: np.ndarray, others: np.ndarray, reach: float,
+                 exclude_self: bool) -> int:
+    """The most of `others` [M, 2] within `reach` of one of `points` [P, 2] (blocks of
+    1,024 points, so memory stays O(1,024 M))."""
+    most = 0
+    for start in range(0, len(points), 1024):
+        block = points[start:start + 1024]
+        near = np.linalg.norm(block[:, None, :] - others[None, :, :], axis=-1) <= reach
+        most = max(most, int(near.sum(axis=1).max()) - (1 if exclude_self else 0))
+    return most
+
+
+def covering_rows(scenario, sigma: float) -> tuple[int, int]:
+    """(K_a, K_o): the default table sizes of a large team (``jcbf.cli``'s covering cap).
+
+    * Agents: DENSITY_HEADROOM times the most agents any agent has within sigma at the
+      layout's starts or goals (its density; the perturbation moves them by a few cm),
+      at most the :func:`packing_bound` and N - 1. An agent may still meet more
+      neighbours on its way: its table is then ``truncated`` and its solve certified
+      against the rows it dropped (:func:`jcbf.model.controller.clf_cbf_controls`),
+      both counted.
+    * Obstacles: every obstacle one neighbourhood can hold, exactly: two obstacles in
+      the same neighbourhood have centres within 2 (sigma + R_max) (+ twice the largest
+      move of the obstacle perturbation) of each other, so no neighbourhood holds more
+      than the most obstacles any obstacle has within that distance (itself included),
+      at most M.
+    """
+    n, m = scenario.num_agents, scenario.num_obstacles
+    starts = np.asarray(scenario.starts, float)
+    goals = np.asarray(scenario.goals, float)
+    seen = max(_most_within(starts, starts, sigma, True),
+               _most_within(goals, goals, sigma, True), 1)
+    agents = max(min(n - 1, packing_bound(scenario, sigma), DENSITY_HEADROOM * seen), 1)
     if m == 0:
-        return max(agents, 1), 1
+        return agents, 1
     reach = (2.0 * (sigma + float(np.max(scenario.obstacle_radii)))
              + 2.0 * math.sqrt(2.0) * float(np.max(scenario.obstacle_perturb)))
     centres = np.asarray(scenario.obstacles, float)
-    # Counted obstacle by obstacle, O(M^2 / chunk) memory at most.
-    most = 0
-    for start in range(0, m, 1024):
-        block = centres[start:start + 1024]
-        near = np.linalg.norm(block[:, None, :] - centres[None, :, :], axis=-1) <= reach
-        most = max(most, int(near.sum(axis=1).max()))
-    return max(agents, 1), max(min(m, most), 1)
+    return agents, max(min(m, _most_within(centres, centres, reach, False)), 1)
 
 
 def covering_cell_capacity(scenario, sigma: float, obstacle_rows: int) -> int:

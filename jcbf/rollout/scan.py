@@ -37,7 +37,9 @@ class Trajectory:
     reached [T+1, N]; rewards [T, N]; goals, starts [N, 2]; obstacles [M, 2];
     length [] int32: the real number of steps taken (<= T); outputs: the policy's
     declared outputs beyond the gains (:class:`jcbf.model.cbf_params.OutputField`),
-    rollout-file key -> [T, N, ...] (empty for the paper's policy).
+    rollout-file key -> [T, N, ...] (empty for the paper's policy); truncated,
+    uncertified [T, N] bool: a capped QP's table was full, its solve violated a row the
+    cap dropped (:class:`jcbf.model.controller.Controls`; False without a cap).
     """
 
     positions: jax.Array
@@ -51,6 +53,8 @@ class Trajectory:
     obstacles: jax.Array
     length: jax.Array
     outputs: dict = struct.field(default_factory=dict)
+    truncated: jax.Array | None = None
+    uncertified: jax.Array | None = None
 
     @property
     def feasible(self) -> jax.Array:
@@ -93,13 +97,14 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
         status = jnp.where(frozen, qp.SOLVED, info["status"])
         controls = jnp.where(frozen, 0.0, info["controls"])
         reward = jnp.where(frozen, 0.0, reward)
+        flags = (info["truncated"] & ~frozen, info["uncertified"] & ~frozen)
         out = (next_state.positions, next_state.reached, controls, theta, status, reward,
-               ~frozen, extras)
+               ~frozen, extras, flags)
         return (next_state, history), out
 
     keys = (jax.random.split(key_policy, num_steps),
             None if sense_stream is None else jax.random.split(sense_stream, num_steps))
-    _, (pos, reached, controls, theta, status, rewards, took, extras) = jax.lax.scan(
+    _, (pos, reached, controls, theta, status, rewards, took, extras, flags) = jax.lax.scan(
         body, (state0, history0), keys)
     return Trajectory(
         positions=jnp.concatenate([state0.positions[None], pos]),
@@ -113,6 +118,8 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
         obstacles=state0.obstacles,
         length=jnp.sum(took).astype(jnp.int32),
         outputs=extras,
+        truncated=flags[0],
+        uncertified=flags[1],
     )
 
 
