@@ -574,3 +574,21 @@ def test_summarize_of_batch_metrics():
     assert set(out) == set(METRIC_KEYS)
     with pytest.raises(ValueError, match="spl"):
         summarize({"spl": np.zeros(0)})
+
+
+def test_stepwise_and_vectorised_pair_gaps_agree(monkeypatch):
+    """The per-step reduction (large episodes) and the all-at-once one (small) give the
+    same collision counts and minimum clearance, on positions with overlaps."""
+    from jcbf.rollout import metrics as m
+    rng = np.random.default_rng(0)
+    t, n = 30, 6
+    positions = rng.uniform(-1.0, 1.0, (t + 1, n, 2))
+    args = (positions, np.zeros((t, n, 2)), np.ones((t, n), bool),
+            np.zeros((t + 1, n), bool), positions[-1], np.array([[0.0, 0.0], [0.5, 0.5]]),
+            np.full(n, 0.15), np.full(2, 0.3), 0.5)
+    whole = m.episode_metrics(*args)
+    monkeypatch.setattr(m, "VECTORISED_GAPS", 0)
+    stepwise = m.episode_metrics(*args)
+    assert float(whole["collisions"]) > 0
+    for key in ("collisions", "deep_collisions", "min_clearance"):
+        assert float(whole[key]) == float(stepwise[key]), key

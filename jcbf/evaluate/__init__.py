@@ -35,6 +35,9 @@ from jcbf.rollout import metrics, records
 from jcbf.rollout.runner import online_episodes, random_episodes
 from jcbf.rollout.scan import to_record
 
+__all__ = ["EVAL_FILE", "HEADLINE_METRICS", "evaluate_and_write", "evaluate_random_and_write",
+           "headline_means", "write_evaluation"]
+
 EVAL_FILE = "eval.json"
 
 

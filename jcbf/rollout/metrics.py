@@ -43,6 +43,8 @@ METRIC_KEYS: tuple[str, ...] = (
 # A collision counts as deep when the disks overlap by more than this (m): shallower
 # overlaps are the integration error of a discrete step at the CBF boundary.
 DEEP_COLLISION_DEPTH = 1e-3
+# Episodes with at most this many pair gaps (steps x pairs) reduce them all at once.
+VECTORISED_GAPS = 1 << 24
 
 # Returned as min_clearance when there is no pair to measure (one agent, no obstacles):
 # a large finite number keeps means and JSON finite where +inf would not.
@@ -160,9 +162,10 @@ def episode_metrics(
     pct_speed = masked_mean(per_agent_speed, jnp.any(moving, axis=0))
     infeasible_rate = masked_mean((~feasible).astype(jnp.float32), moving)
 
-    # Pairwise clearances at every valid time, one time step at a time (lax.map), so that
-    # memory is O(N^2) rather than O(T N^2): at 1,024 agents and 500 steps the whole
-    # [T+1, N (N - 1) / 2] array of gaps would take gigabytes.
+    # Pairwise clearances at every valid time. Above VECTORISED_GAPS gaps in all, one time
+    # step at a time (lax.map), so that memory is O(N^2) rather than O(T N^2): at 1,024
+    # agents and 500 steps the whole [T+1, N (N - 1) / 2] array would take gigabytes.
+    # Both paths give the same counts and minimum (exact integer sums and a min).
     i_idx, j_idx = np.triu_indices(n, k=1)  # static: pairs i < j
     pair_radii = agent_radii[i_idx] + agent_radii[j_idx]  # [P]
     pair_real = agent_mask[i_idx] & agent_mask[j_idx]  # [P]
@@ -182,7 +185,10 @@ def episode_metrics(
                             jnp.min(jnp.where(ao_valid, ao_gap, big), initial=big))
         return count_below(0.0), count_below(DEEP_COLLISION_DEPTH), least
 
-    below, deep_below, least = jax.lax.map(gaps_at, (positions, time_valid))
+    if t_plus_1 * (len(i_idx) + n * m) <= VECTORISED_GAPS:  # small: all steps at once
+        below, deep_below, least = jax.vmap(gaps_at)((positions, time_valid))
+    else:
+        below, deep_below, least = jax.lax.map(gaps_at, (positions, time_valid))
     collisions = jnp.sum(below)
     deep_collisions = jnp.sum(deep_below)
     min_clearance = jnp.min(least, initial=big)
