@@ -234,19 +234,25 @@ class PolicyConfig:
         return AGENT_EDGE_FEATURES[v], OBSTACLE_EDGE_FEATURES[v], EGO_FEATURES[v]
 
 
-def check_single_cap(controller: ControllerConfig, policy: PolicyConfig) -> None:
-    """One cap on an agent's neighbours, never two: the capped QP's tables
-    (controller.qp_agent_rows / qp_obstacle_rows) are also the policy's edges, so a
-    policy neighbour limit (max_agent_neighbours / max_obstacle_neighbours) beside them
-    is refused, naming the field."""
-    if controller.qp_agent_rows is None:
-        return
+def refuse_second_cap(policy: PolicyConfig, prefix: str = "", rows: int | None = None
+                      ) -> None:
+    """Refuse a policy neighbour limit (max_agent_neighbours / max_obstacle_neighbours)
+    on a capped QP, naming the field (``prefix`` + name): the tables are the policy's
+    edges too, one cap for both. rows: the QP's agent rows, for the message."""
+    capped = "capped" if rows is None else f"capped (controller.qp_agent_rows = {rows})"
     for name in ("max_agent_neighbours", "max_obstacle_neighbours"):
-        if getattr(policy, name) is not None:
+        value = getattr(policy, name)
+        if value is not None:
             raise InputError.for_field(
-                f"policy.{name}", f"must be None when the QP is capped (controller."
-                f"qp_agent_rows = {controller.qp_agent_rows}): the tables are the policy's "
-                f"edges too, one cap for both; got {getattr(policy, name)!r}")
+                f"{prefix}{name}", f"must be None when the QP is {capped}: the tables are "
+                f"the policy's edges too, one cap for both; got {value!r}")
+
+
+def check_single_cap(controller: ControllerConfig, policy: PolicyConfig) -> None:
+    """One cap on an agent's neighbours, never two (:func:`refuse_second_cap` when the
+    controller caps the QP)."""
+    if controller.qp_agent_rows is not None:
+        refuse_second_cap(policy, "policy.", controller.qp_agent_rows)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,24 +28,11 @@ from flax import struct
 
 from jcbf.common.arrays import safe_norm
 from jcbf.common.errors import InputError
-from jcbf.config import PolicyConfig
+from jcbf.config import PolicyConfig, refuse_second_cap
 from jcbf.model import graph
 from jcbf.model.env import EnvParams, EnvState
 from jcbf.model.perception import Sensed
 from jcbf.model.tables import gatherable_obstacles
-
-
-def check_single_cap(config: PolicyConfig) -> None:
-    """Refuse a PolicyConfig whose neighbour limit would be a second cap on a capped
-    environment: the tables (ControllerConfig.qp_agent_rows / qp_obstacle_rows) already
-    are the policy's edges, so max_agent_neighbours / max_obstacle_neighbours must be
-    None there."""
-    for name in ("max_agent_neighbours", "max_obstacle_neighbours"):
-        if getattr(config, name) is not None:
-            raise InputError.for_field(
-                name, "must be None when the QP is capped (qp_agent_rows / "
-                "qp_obstacle_rows): one cap, the tables, limits both the QP rows and the "
-                f"policy's edges; got {getattr(config, name)!r}")
 
 
 @struct.dataclass
@@ -81,7 +68,7 @@ def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig,
         raise InputError("local_graph: tables (capped QP rows) read the true state; a "
                          "perception model is not supported with them")
     if tables is not None:
-        check_single_cap(config)
+        refuse_second_cap(config)
     p, v = state.positions, state.velocities
     r, ro = params.agent_radii, params.obstacle_radii
     mask = params.agent_mask
