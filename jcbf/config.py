@@ -92,6 +92,12 @@ class ControllerConfig:
     # reward on every step that ends with it overlapping another agent or an obstacle.
     # Training turns it on (TrainConfig's controller: TRAIN_COLLISION_PENALTY).
     collision_penalty: float = 0.0
+    # Optional team-completion shaping (issue 24), off in the paper's reward:
+    # completion_bonus is added to the team's reward on the step its last agent reaches
+    # (split evenly over the agents reaching on that step); unfinished_cost is subtracted
+    # from every agent's reward on every step it starts away from its goal.
+    completion_bonus: float = 0.0
+    unfinished_cost: float = 0.0
     # "velocity" (DESIGN 1, the paper): agent i predicts that neighbour j keeps its last
     # velocity v_j and takes the whole barrier decrease, 2 (p_i - p_j)^T (u_i - v_j) >=
     # -zeta_a h^eta_a. "reciprocal": no prediction, each agent of a pair takes half,
@@ -129,7 +135,8 @@ class ControllerConfig:
             raise InputError.for_field(
                 "neighbour_model",
                 f"must be one of {NEIGHBOUR_MODELS}, got {self.neighbour_model!r}")
-        _check_number("collision_penalty", self.collision_penalty, 0.0)
+        for name in ("collision_penalty", "completion_bonus", "unfinished_cost"):
+            _check_number(name, getattr(self, name), 0.0)
 
 
 DROP_FALLBACKS = ("zero_velocity", "reciprocal")
@@ -289,8 +296,39 @@ class PPOConfig:
     # step at the cap is bootstrapped from the critic's value of the state it reached.
     # False cuts returns at the cap, as jcbf did before (kept for the ablation).
     bootstrap_truncation: bool = True
+    # Training levers of issue 24 (README, Training); each default keeps the update as it
+    # was, bit for bit.
+    # The value loss clips the new value within clip_eps of the rollout's (True, the PPO
+    # reference code's), or is a plain squared error (False).
+    clip_value: bool = True
+    # Critic targets normalised by running statistics of the returns (a debiased moving
+    # average of their mean and second moment over updates, kept in the checkpoint): the
+    # critic predicts standardised returns, de-standardised wherever a value is used.
+    value_norm: bool = False
+    # Separate gradient clips and learning rates of the critic (its trunk and heads) and
+    # the actor; None: one global-norm clip (max_grad_norm) and one learning rate for both.
+    critic_max_grad_norm: float | None = None
+    critic_learning_rate: float | None = None
+    # KL guard: an update's remaining minibatch steps are skipped once a minibatch's
+    # approximate KL from the rollout's policy exceeds 1.5 x target_kl. None: no guard.
+    target_kl: float | None = None
+    # Learning rate decayed linearly to 0 over this many updates (then 0); None: constant.
+    lr_decay_updates: int | None = None
+    # Exploration noise held for this many steps: every agent's standard normal draw is
+    # redrawn when its environment's step counter is a multiple of noise_hold (and at
+    # reset), so a sampled deviation persists; 1 = white noise at the control rate.
+    noise_hold: int = 1
 
     def __post_init__(self):
+        for name in ("clip_value", "value_norm"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError.for_field(name, f"must be a bool, got {getattr(self, name)!r}")
+        for name in ("critic_max_grad_norm", "critic_learning_rate", "target_kl"):
+            if getattr(self, name) is not None:
+                _check_number(name, getattr(self, name), 0.0, inclusive=False)
+        if self.lr_decay_updates is not None:
+            check_int("lr_decay_updates", self.lr_decay_updates, 1)
+        check_int("noise_hold", self.noise_hold, 1)
         if self.objective not in OBJECTIVES:
             raise InputError.for_field("objective",
                                        f"must be one of {OBJECTIVES}, got {self.objective!r}")

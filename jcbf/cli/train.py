@@ -12,6 +12,10 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--truncation bootstrap|cut] [--neighbour-model velocity|reciprocal] \
         [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed] \
         [--aggregation sum|mean|attention] [--algo ppo|apg] [--horizon H] \
+        [--gamma G] [--ent-coef C] [--completion-bonus B] [--unfinished-cost C] \
+        [--value-clip on|off] [--value-norm on|off] [--critic-max-grad-norm G] \
+        [--critic-learning-rate LR] [--target-kl KL] [--lr-decay-updates U] \
+        [--noise-hold K] \
         [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
 writes the run folder of :mod:`jcbf.runs`. ``--resume`` continues from the
@@ -60,7 +64,7 @@ from jcbf.scenarios.named import SCENARIO_NAMES_HELP
 from jcbf.train.loop import check_devices, train
 
 # Library fields whose flag is not simply --field-name.
-FLAGS = {"bootstrap_truncation": "--truncation"}
+FLAGS = {"bootstrap_truncation": "--truncation", "clip_value": "--value-clip"}
 # --truncation's choices -> PPOConfig.bootstrap_truncation.
 TRUNCATIONS = {"bootstrap": True, "cut": False}
 
@@ -109,6 +113,30 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--aggregation", choices=AGGREGATIONS,
                         help="GNN pooling over neighbours: sum (the paper's, default), mean "
                              "or attention (density invariant; jcbf.policies.gnn)")
+    levers = parser.add_argument_group(
+        "PPO training levers (README, Training; each default keeps the paper's trainer)")
+    levers.add_argument("--gamma", type=float, help=f"discount (default {ppo.gamma})")
+    levers.add_argument("--ent-coef", type=float,
+                        help=f"entropy coefficient (default {ppo.ent_coef:g})")
+    levers.add_argument("--completion-bonus", type=float,
+                        help="team reward when the last agent reaches (default 0)")
+    levers.add_argument("--unfinished-cost", type=float,
+                        help="reward cost per agent-step away from the goal (default 0)")
+    levers.add_argument("--value-clip", choices=("on", "off"),
+                        help="clip the value loss at --clip-eps (default on)")
+    levers.add_argument("--value-norm", choices=("on", "off"),
+                        help="critic targets standardised by running return statistics "
+                             "(default off)")
+    levers.add_argument("--critic-max-grad-norm", type=float,
+                        help="the critic's own gradient clip (default: one global clip)")
+    levers.add_argument("--critic-learning-rate", type=float,
+                        help="the critic's own learning rate (default: --learning-rate)")
+    levers.add_argument("--target-kl", type=float,
+                        help="KL guard: stop an update's minibatches past 1.5 x this")
+    levers.add_argument("--lr-decay-updates", type=int,
+                        help="decay the learning rate linearly to 0 over this many updates")
+    levers.add_argument("--noise-hold", type=int,
+                        help="hold each exploration draw for this many steps (default 1)")
     add_qp_rows_arguments(parser)
     parser.add_argument("--algo", choices=ALGOS,
                         help="ppo (default) or apg: the team return differentiated through "
@@ -131,7 +159,15 @@ _FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
     "--seed": ("seed", None), "--checkpoint-every": ("checkpoint_every", None),
     "--eval-episodes": ("eval_episodes", None), "--epochs": ("epochs", "ppo"),
     "--minibatches": ("minibatches", "ppo"), "--objective": ("objective", "ppo"),
+    "--gamma": ("gamma", "ppo"), "--ent-coef": ("ent_coef", "ppo"),
+    "--critic-max-grad-norm": ("critic_max_grad_norm", "ppo"),
+    "--critic-learning-rate": ("critic_learning_rate", "ppo"),
+    "--target-kl": ("target_kl", "ppo"), "--lr-decay-updates": ("lr_decay_updates", "ppo"),
+    "--noise-hold": ("noise_hold", "ppo"),
 }
+# Flags that set a ControllerConfig field of the same name.
+_CONTROLLER_FLAGS = ("collision_penalty", "completion_bonus", "unfinished_cost")
+ON_OFF = {"on": True, "off": False}
 
 
 def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
@@ -157,9 +193,13 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
         args, base_capped=controller.qp_agent_rows is not None))
     if args.truncation is not None:
         ppo_kw["bootstrap_truncation"] = TRUNCATIONS[args.truncation]
-    if args.collision_penalty is not None:
-        penalty = check_number("collision_penalty", args.collision_penalty, 0.0)
-        controller = dataclasses.replace(controller, collision_penalty=penalty)
+    for name in _CONTROLLER_FLAGS:
+        if getattr(args, name) is not None:
+            value = check_number(name, getattr(args, name), 0.0)
+            controller = dataclasses.replace(controller, **{name: value})
+    for flag, field in (("value_clip", "clip_value"), ("value_norm", "value_norm")):
+        if getattr(args, flag) is not None:
+            ppo_kw[field] = ON_OFF[getattr(args, flag)]
     policy_config = base.policy
     if args.paper_features:
         policy_config = dataclasses.replace(policy_config, ego_features=False)
@@ -169,7 +209,8 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
     algo = base.algo if args.algo is None else args.algo
     apg_kw = {}
     if algo == "apg":  # the shared flags set the algorithm's own fields
-        apg_kw = {k: ppo_kw.pop(k) for k in ("num_envs", "learning_rate") if k in ppo_kw}
+        apg_kw = {k: ppo_kw.pop(k) for k in ("num_envs", "learning_rate", "gamma")
+                  if k in ppo_kw}
     if args.horizon is not None:
         if algo != "apg":
             raise InputError("--horizon is APG's window; use it with --algo apg")

@@ -10,7 +10,9 @@ Per-agent reward at step t (DESIGN 1, with the paper's sign slip fixed):
 agent i's QP was not solved at t, and 0 for agents that had already reached their goal.
 u_i(t) is the control applied at t, i.e. the velocity v_i(t+1) it produces. The optional
 shaping term ``- collision_penalty * c_i(t+1)`` (``c_i`` = agent i overlaps another agent
-or an obstacle) is off by default (``ControllerConfig.collision_penalty = 0``).
+or an obstacle) is off by default (``ControllerConfig.collision_penalty = 0``), as are
+the team-completion terms of :func:`completion_shaping` (a bonus when the last agent
+reaches, a cost per step away from the goal).
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class EnvParams:
     goal_tol: jax.Array
     beta: jax.Array
     collision_penalty: jax.Array
+    completion_bonus: jax.Array
+    unfinished_cost: jax.Array
     neighbour_velocity_weight: jax.Array
     agent_barrier_share: jax.Array
     num_agents: int = struct.field(pytree_node=False, default=0)
@@ -127,6 +131,8 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
         dt=f32(config.dt), u_max=f32(config.u_max), sigma=f32(config.sigma),
         xi=f32(config.xi), eps=f32(config.eps), goal_tol=f32(config.goal_tol),
         beta=f32(config.beta), collision_penalty=f32(config.collision_penalty),
+        completion_bonus=f32(config.completion_bonus),
+        unfinished_cost=f32(config.unfinished_cost),
         # The neighbour model as two weights of the agent rows (see jcbf.model.cbf.agent_qp).
         neighbour_velocity_weight=f32(1.0 if config.neighbour_model == "velocity" else 0.0),
         agent_barrier_share=f32(1.0 if config.neighbour_model == "velocity" else 0.5),
@@ -228,6 +234,22 @@ def agent_reward(state: EnvState, u: jax.Array, feasible: jax.Array, collided: j
                      - params.collision_penalty * collided, 0.0)
 
 
+def completion_shaping(reached_before: jax.Array, reached_after: jax.Array,
+                       params: EnvParams) -> jax.Array:
+    """The optional team-completion terms of the reward, per agent [N] (both 0 by
+    default; ControllerConfig): ``- unfinished_cost`` for every real agent that starts the
+    step away from its goal, and ``completion_bonus`` on the step the last agent reaches,
+    split evenly over the agents reaching on that step, so that the team's reward gains
+    exactly the bonus. reached_before / reached_after [N] bool (padding agents count as
+    reached)."""
+    active = ~reached_before & params.agent_mask
+    arriving = reached_after & ~reached_before
+    finished = jnp.all(reached_after) & ~jnp.all(reached_before)
+    share = jnp.where(arriving, 1.0, 0.0) / jnp.maximum(jnp.sum(arriving), 1)
+    return jnp.where(finished, params.completion_bonus * share, 0.0) \
+        - params.unfinished_cost * active
+
+
 def step(state: EnvState, cbf_params: jax.Array, params: EnvParams, sensed=None,
          tables: StepTables | None = None):
     """One control step for all agents.
@@ -251,6 +273,7 @@ def step(state: EnvState, cbf_params: jax.Array, params: EnvParams, sensed=None,
     reward = agent_reward(state, u, controls.feasible, collided, params)
 
     reached = state.reached | _reached(positions, state.goals, params)
+    reward = reward + completion_shaping(state.reached, reached, params)
     t = state.t + 1
     done = jnp.all(reached) | (t >= params.max_steps)
     new_state = state.replace(positions=positions, velocities=u, reached=reached, t=t,

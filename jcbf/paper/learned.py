@@ -31,7 +31,7 @@ from jcbf.paper.runs import TrainedPolicy, log, train_or_load
 from jcbf.paper.scale import Scale, train_config
 from jcbf.plot import plot_quality_curves
 from jcbf.rollout.runner import online_episodes
-from jcbf.runs import METRICS_FILE, checkpoint, load_policies
+from jcbf.runs import METRICS_FILE, checkpoint, load_policies, load_policy
 from jcbf.scenarios import Scenario
 
 # The paper's "all agents reach their destinations", as a rate over held-out episodes.
@@ -230,3 +230,50 @@ def evaluate_sampled(policy: TrainedPolicy, scenario: Scenario, seeds: Sequence[
     return Evaluation(method="online_sampled", policy="online", seeds=seeds,
                       metrics={k: np.asarray(v) for k, v in jax.device_get(per_episode).items()},
                       trajectories=trajs, env_params=params)
+
+
+def discounted_team_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """The team return ``sum_t gamma^t sum_i r_t,i`` of each episode, rewards [S, T, N]
+    (the rollout's per-step rewards, 0 after the episode ends) -> [S]. gamma = 1 gives
+    the undiscounted return."""
+    rewards = np.asarray(rewards, np.float64)
+    discounts = float(gamma) ** np.arange(rewards.shape[1])
+    return np.einsum("stn,t->s", rewards, discounts)
+
+
+# What the objective check reports per checkpoint and action mode.
+OBJECTIVE_METRICS = ("discounted_return", "return", "episode_success", "success",
+                     "deep_collisions")
+
+
+def objective_curve(policy: TrainedPolicy, scenario: Scenario, seeds: Sequence[int],
+                    gamma: float, max_steps: int | None = None) -> list[dict[str, Any]]:
+    """Per kept checkpoint of the run, on `seeds`, with the mean action (``mean``) and with
+    sampled actions (``sampled``, what PPO's objective averages over): the gamma-discounted
+    team return of the run's own reward (its controller: the training shaping included,
+    before PPO's constant ``reward_scale``), the undiscounted one, episode success,
+    success and deep collisions, each the mean over the seeds."""
+    mngr = checkpoint.manager(policy.run_dir, create=False)
+    steps = checkpoint.available_steps(mngr)
+    mngr.close()
+    params = experiment_env_params(scenario, policy.controller, max_steps)
+    points = []
+    for net_params, policy_config, step in load_policies(policy.run_dir, steps):
+        point: dict[str, Any] = {"update": int(step)}
+        for mode, deterministic in (("mean", True), ("sampled", False)):
+            trajs, per_episode = jax.device_get(online_episodes(
+                net_params, policy_config, params, seeds, deterministic=deterministic))
+            point[mode] = {
+                "discounted_return": float(np.mean(discounted_team_returns(
+                    trajs.rewards, gamma))),
+                "return": float(np.mean(discounted_team_returns(trajs.rewards, 1.0))),
+                **{m: float(np.mean(per_episode[m])) for m in OBJECTIVE_METRICS[2:]}}
+        points.append(point)
+    return points
+
+
+def checkpoint_policy(policy: TrainedPolicy, step: int) -> TrainedPolicy:
+    """`policy`'s run at checkpoint `step` (e.g. the best one on the search seeds)."""
+    net_params, policy_config, step = load_policy(policy.run_dir, int(step))
+    return dataclasses.replace(policy, net_params=net_params, policy=policy_config,
+                               step=int(step))

@@ -7,7 +7,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jcbf.train.state import RunnerState
+from jcbf.train.state import PER_ENV_ALGO_STATE, RunnerState
 
 
 def env_mesh(devices=None) -> Mesh:
@@ -40,4 +40,6 @@ def shard_runner(runner: RunnerState, mesh: Mesh) -> RunnerState:
         stats=_place(runner.stats, split),
         key=_place(runner.key, replicated),
         update=_place(runner.update, replicated),
+        algo_state={k: _place(v, split if k in PER_ENV_ALGO_STATE else replicated)
+                    for k, v in runner.algo_state.items()},
     )

@@ -17,7 +17,10 @@ class RunnerState:
 
     net_params, opt_state: policy parameters and Adam state (replicated);
     env_state: EnvState with leading axis [E] (sharded over devices);
-    stats: EpisodeStats [E]; key: PRNG key; update: [] int32 updates done so far.
+    stats: EpisodeStats [E]; key: PRNG key; update: [] int32 updates done so far;
+    algo_state: what an algorithm's options carry between updates, name -> array (empty
+    by default): PPO's running return statistics (``value_norm``, replicated) and held
+    exploration noise (``noise_hold``, [E, N, 4], sharded like env_state).
     """
 
     net_params: dict
@@ -26,3 +29,19 @@ class RunnerState:
     stats: EpisodeStats
     key: jax.Array
     update: jax.Array
+    algo_state: dict = struct.field(default_factory=dict)
+
+
+# Top-level parameter groups of jcbf.policies.gnn.ActorCritic that make up the actor; the
+# rest (trunk, per-agent and team value heads) is the critic.
+ACTOR_KEYS = ("actor", "actor_mean", "log_std")
+# Entries of RunnerState.algo_state with a leading environment axis.
+PER_ENV_ALGO_STATE = ("noise",)
+
+
+def actor_critic_labels(net_params) -> dict:
+    """The flax variables {"params": {...}} with every leaf replaced by "actor" or
+    "critic" (its group), for ``optax.multi_transform``."""
+    return {"params": {k: jax.tree.map(lambda _, k=k: "actor" if k in ACTOR_KEYS
+                                       else "critic", v)
+                       for k, v in net_params["params"].items()}}

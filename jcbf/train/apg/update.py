@@ -44,10 +44,8 @@ from jcbf.rollout.step import env_tables, policy_graph, policy_step
 from jcbf.train.compile import compile_cached
 from jcbf.train.episodes import episode_summary, restart_done, track_episodes, zero_stats
 from jcbf.train.returns import compute_gae
-from jcbf.train.state import RunnerState
+from jcbf.train.state import ACTOR_KEYS, RunnerState
 
-# Top-level parameter groups of jcbf.policies.gnn.ActorCritic.
-ACTOR_KEYS = ("actor", "actor_mean", "log_std")
 # Environments whose QPs are re-solved for the gradient-informativeness rates.
 DIAGNOSTIC_ENVS = 8
 TIGHT_TOL = 1e-5

@@ -20,6 +20,7 @@ from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env
 from jcbf.rollout.step import policy_graph, policy_step
 from jcbf.train.episodes import restart_done, track_episodes
+from jcbf.train.ppo import value_norm
 from jcbf.train.ppo.state import Transition
 from jcbf.train.state import RunnerState
 
@@ -52,6 +53,11 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     the time cap only *truncates* the episode: with ``ppo_config.bootstrap_truncation``
     the critic values the state the last step reached (before the reset replaces it) and
     the return is bootstrapped from that value, otherwise it is cut there.
+    With ``noise_hold`` k > 1 each environment's draws are redrawn only when its clock is
+    a multiple of k (the held draws travel in ``runner.algo_state["noise"]``); the stored
+    ``z`` and ``log_prob`` are those of the applied action, so PPO's ratio is of what was
+    applied. Transition values are the critic's outputs (standardised under
+    ``value_norm``); truncation values are returns (de-standardised).
     Returns (runner, Transition [T, E], episode summaries [T, E] dict).
     """
     sampler = NoiseSampler(runner.net_params, policy_config)
@@ -60,13 +66,20 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     value_of = jax.vmap(lambda s: policy.apply_graph(
         runner.net_params, policy_graph(s, env_params, policy_config), policy_config))
     agent_mask = env_params.agent_mask
+    hold = ppo_config.noise_hold
+    # The critic's outputs as returns (de-standardised under value_norm).
+    as_return = ((lambda v: value_norm.denormalize(runner.algo_state, v))
+                 if ppo_config.value_norm else (lambda v: v))
 
     def one_step(carry, _):
-        state, stats, key = carry
+        state, stats, key, held = carry
         key, key_action, key_reset = jax.random.split(key, 3)
         # The E x N x 4 normal draws of the sampled actions, from one key.
         noise = jax.random.normal(key_action, state.positions.shape[:2]
                                   + (policy.NUM_CBF_PARAMS,))
+        if hold > 1:  # redrawn every `hold` steps of each environment's clock
+            noise = jnp.where((state.t % hold == 0)[:, None, None], noise, held)
+            held = noise
         result = step(noise, state)
         next_state, reward, done, info = result.state, result.reward, result.done, result.info
         graph, decision = result.graph, result.decision
@@ -79,8 +92,9 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         team_truncated = done & ~jnp.all(next_state.reached, axis=-1)
         if ppo_config.bootstrap_truncation:
             reached_out = value_of(next_state)
-            truncation_value = jnp.where(truncated, reached_out.value, 0.0)
-            team_truncation_value = jnp.where(team_truncated, reached_out.team_value, 0.0)
+            truncation_value = jnp.where(truncated, as_return(reached_out.value), 0.0)
+            team_truncation_value = jnp.where(team_truncated,
+                                              as_return(reached_out.team_value), 0.0)
         else:
             truncation_value = jnp.zeros_like(out.value)
             team_truncation_value = jnp.zeros_like(out.team_value)
@@ -94,10 +108,12 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
             team_value=out.team_value, reward=reward * ppo_config.reward_scale,
             active=active, end=end, episode_end=done, truncation_value=truncation_value,
             team_truncation_value=team_truncation_value)
-        return (next_state, stats, key), (transition, episode)
+        return (next_state, stats, key, held), (transition, episode)
 
-    carry = (runner.env_state, runner.stats, runner.key)
-    (env_state, stats, key), (transitions, episodes) = jax.lax.scan(
+    carry = (runner.env_state, runner.stats, runner.key, runner.algo_state.get("noise"))
+    (env_state, stats, key, held), (transitions, episodes) = jax.lax.scan(
         one_step, carry, None, length=ppo_config.num_steps)
     runner = runner.replace(env_state=env_state, stats=stats, key=key)
+    if hold > 1:
+        runner = runner.replace(algo_state={**runner.algo_state, "noise": held})
     return runner, transitions, episodes

@@ -41,6 +41,24 @@ def clipped_value_loss(value, old_value, returns, mask, clip_eps):
                                           (value_clipped - returns) ** 2), mask)
 
 
+def value_loss(value, old_value, returns, mask, clip_eps, clip: bool = True):
+    """The critic's loss: :func:`clipped_value_loss`, or with ``clip=False`` the plain
+    ``0.5 (V - R)^2`` averaged over `mask`."""
+    if clip:
+        return clipped_value_loss(value, old_value, returns, mask, clip_eps)
+    return 0.5 * masked_mean((value - returns) ** 2, mask)
+
+
+def explained_variance(values, returns, mask):
+    """``1 - Var(R - V) / Var(R)`` over the masked entries: 1 for a perfect critic, 0 for
+    one that predicts the mean, negative for worse; 0 where the returns do not vary."""
+    residual = returns - values
+    var = lambda x: masked_mean((x - masked_mean(x, mask)) ** 2, mask)
+    var_returns = var(returns)
+    return jnp.where(var_returns > 0, 1.0 - var(residual) / jnp.maximum(var_returns, 1e-12),
+                     0.0)
+
+
 def normalize_advantages(advantages, mask):
     """Zero mean, unit std over the masked entries (masked-out entries are ignored)."""
     mean = masked_mean(advantages, mask)
@@ -73,7 +91,8 @@ def ppo_loss(net_params, batch: Transition, advantages, returns, ppo_config: PPO
     """Clipped PPO objective on a minibatch of environment-steps (leading axis [B]).
 
     advantages [B, N] (each agent's, or the team's shared by every agent); returns [B, N]
-    (``individual``) or [B] (``team``), the targets of the matching critic.
+    (``individual``) or [B] (``team``), the targets of the matching critic (standardised
+    under ``value_norm``).
     ``policy + vf_coef * value - ent_coef * entropy``; the policy and entropy terms are
     averaged over the active agent-steps, the value term over the agents' (or the
     environments') steps. The network runs on the stored local graphs. Returns (total,
@@ -87,13 +106,14 @@ def ppo_loss(net_params, batch: Transition, advantages, returns, ppo_config: PPO
         log_prob, batch.log_prob, normalize_advantages(advantages, mask), mask,
         ppo_config.clip_eps)
     if ppo_config.objective == "team":
-        value_loss = clipped_value_loss(out.team_value, batch.team_value, returns,
-                                        jnp.any(mask, axis=-1), ppo_config.clip_eps)
+        critic_loss = value_loss(out.team_value, batch.team_value, returns,
+                                 jnp.any(mask, axis=-1), ppo_config.clip_eps,
+                                 ppo_config.clip_value)
     else:
-        value_loss = clipped_value_loss(out.value, batch.value, returns, mask,
-                                        ppo_config.clip_eps)
+        critic_loss = value_loss(out.value, batch.value, returns, mask, ppo_config.clip_eps,
+                                 ppo_config.clip_value)
     entropy = masked_mean(policy.entropy(out.log_std), mask)
-    total = policy_loss + ppo_config.vf_coef * value_loss - ppo_config.ent_coef * entropy
-    parts = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
+    total = policy_loss + ppo_config.vf_coef * critic_loss - ppo_config.ent_coef * entropy
+    parts = {"policy_loss": policy_loss, "value_loss": critic_loss, "entropy": entropy,
              "approx_kl": approx_kl, "clip_frac": clip_frac}
     return total, parts

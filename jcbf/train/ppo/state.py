@@ -11,7 +11,8 @@ from jcbf import policies as policy
 from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env
 from jcbf.train.episodes import zero_stats
-from jcbf.train.state import RunnerState
+from jcbf.train.ppo import value_norm
+from jcbf.train.state import RunnerState, actor_critic_labels
 
 
 @struct.dataclass
@@ -44,8 +45,38 @@ class Transition:
 
 
 def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm),
-                       optax.adam(config.learning_rate, eps=1e-5))
+    """Adam with global-norm clipping. With ``critic_max_grad_norm`` or
+    ``critic_learning_rate`` set, the actor and the critic (:data:`ACTOR_KEYS`) get their
+    own clip and learning rate; ``lr_decay_updates`` decays the learning rates linearly to
+    0 over that many updates (epochs x minibatches Adam steps each)."""
+    def adam(learning_rate: float, max_grad_norm: float):
+        if config.lr_decay_updates is not None:
+            learning_rate = optax.linear_schedule(
+                learning_rate, 0.0,
+                config.lr_decay_updates * config.epochs * config.minibatches)
+        return optax.chain(optax.clip_by_global_norm(max_grad_norm),
+                           optax.adam(learning_rate, eps=1e-5))
+
+    if config.critic_max_grad_norm is None and config.critic_learning_rate is None:
+        return adam(config.learning_rate, config.max_grad_norm)
+    critic = adam(config.learning_rate if config.critic_learning_rate is None
+                  else config.critic_learning_rate,
+                  config.max_grad_norm if config.critic_max_grad_norm is None
+                  else config.critic_max_grad_norm)
+    return optax.multi_transform({"actor": adam(config.learning_rate, config.max_grad_norm),
+                                  "critic": critic}, actor_critic_labels)
+
+
+def init_algo_state(key: jax.Array, env_state: env.EnvState, config: PPOConfig) -> dict:
+    """RunnerState.algo_state of PPO's options: running return statistics
+    (:mod:`jcbf.train.ppo.value_norm`) and the first held noise draws [E, N, 4]."""
+    algo_state = {}
+    if config.value_norm:
+        algo_state.update(value_norm.init())
+    if config.noise_hold > 1:
+        algo_state["noise"] = jax.random.normal(
+            key, env_state.positions.shape[:2] + (policy.NUM_CBF_PARAMS,))
+    return algo_state
 
 
 def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig,
@@ -59,6 +90,8 @@ def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig
     The cut is a truncation, bootstrapped like any other, and the policy has no clock input.
     """
     key_net, key_env, key_clock, key_run = jax.random.split(key, 4)
+    # Its own stream (not a fifth split), so that runs without the options start as before.
+    key_noise = jax.random.fold_in(key, 1)
     del key
     net_params = policy.init(key_net, env_params, policy_config)
     opt_state = make_optimizer(ppo_config).init(net_params)
@@ -70,4 +103,5 @@ def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig
     return RunnerState(net_params=net_params, opt_state=opt_state, env_state=env_state,
                        stats=zero_stats(ppo_config.num_envs, env_params.num_agents,
                                         whole=False),
-                       key=key_run, update=jnp.zeros((), jnp.int32))
+                       key=key_run, update=jnp.zeros((), jnp.int32),
+                       algo_state=init_algo_state(key_noise, env_state, ppo_config))

@@ -13,6 +13,12 @@ pytree, :class:`~jcbf.train.state.RunnerState`:
 3. ``epochs`` x ``minibatches`` of the clipped PPO loss (:func:`jcbf.train.ppo.losses.ppo_loss`)
    with value and entropy terms, optimised by optax Adam with global-norm clipping.
 
+The options of issue 24 (:class:`~jcbf.config.PPOConfig`) enter here: running return
+statistics for the critic's targets (``value_norm``, :mod:`jcbf.train.ppo.value_norm`),
+the unclipped value loss, separate actor and critic clips and learning rates, a learning
+rate decay, the KL guard (``target_kl``) and held exploration noise (in collect). Every
+update logs the explained variance of the critic, the KL and the clip fraction.
+
 The environment axis is sharded over ``jax.devices()`` (:mod:`jcbf.train.sharding`); the
 same program runs unchanged on one device."""
 
@@ -29,8 +35,9 @@ from jcbf.model import env
 from jcbf.rollout.step import policy_graph
 from jcbf.train.compile import compile_cached
 from jcbf.train.episodes import episode_summary
+from jcbf.train.ppo import value_norm
 from jcbf.train.ppo.collect import collect
-from jcbf.train.ppo.losses import gae_inputs, ppo_loss
+from jcbf.train.ppo.losses import explained_variance, gae_inputs, ppo_loss
 from jcbf.train.ppo.state import make_optimizer
 from jcbf.train.returns import compute_gae
 from jcbf.train.state import RunnerState
@@ -45,6 +52,7 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
     minibatches of the last epoch).
     Jit with ppo_config and policy_config static (:data:`compiled_update`).
     """
+    stats_before = runner.algo_state  # the statistics the rollout was collected under
     runner, transitions, episodes = collect(runner, env_params, ppo_config, policy_config)
     # The critic's value of the state the rollout reached, on that state's own tables
     # when the environment is capped (what the policy and the QP of that state see).
@@ -52,28 +60,48 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
         runner.net_params, policy_graph(s, env_params, policy_config), policy_config))(
         runner.env_state)
     team = ppo_config.objective == "team"
+    as_return = ((lambda v: value_norm.denormalize(stats_before, v))
+                 if ppo_config.value_norm else (lambda v: v))
     rewards, values, ends = gae_inputs(transitions, ppo_config.objective, ppo_config.gamma)
+    values = as_return(values)
     advantages, returns = compute_gae(rewards, values, ends,
-                                      last.team_value if team else last.value,
+                                      as_return(last.team_value if team else last.value),
                                       ppo_config.gamma, ppo_config.gae_lambda)
+    # Where the critic is scored: every environment-step (team), every active agent-step.
+    value_mask = (jnp.any(transitions.active, axis=-1) if team else transitions.active)
+    explained = explained_variance(values, returns, value_mask)
+    targets = returns
+    if ppo_config.value_norm:
+        stats = value_norm.update(stats_before, returns, value_mask)
+        runner = runner.replace(algo_state={**runner.algo_state, **stats})
+        targets = value_norm.normalize(stats, returns)
     if team:  # the team's advantage is every agent's: [T, E] -> [T, E, N]
         advantages = jnp.broadcast_to(advantages[..., None], transitions.active.shape)
 
     batch_size = ppo_config.num_envs * ppo_config.num_steps
     flat = lambda x: x.reshape((batch_size,) + x.shape[2:])
     # The loss reads the stored graphs; the states stay out of the shuffled minibatches.
-    data = jax.tree.map(flat, (transitions.replace(state=None), advantages, returns))
+    data = jax.tree.map(flat, (transitions.replace(state=None), advantages, targets))
     optimizer = make_optimizer(ppo_config)
     grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
+    # KL guard: skip the rest of the update once a minibatch has moved this far.
+    kl_limit = None if ppo_config.target_kl is None else 1.5 * ppo_config.target_kl
 
     def minibatch_step(carry, minibatch):
-        net_params, opt_state = carry
+        net_params, opt_state, stopped = carry
         batch, adv, ret = minibatch
         (_, parts), grads = grad_fn(net_params, batch, adv, ret, ppo_config, policy_config)
-        updates, opt_state = optimizer.update(grads, opt_state, net_params)
-        net_params = optax.apply_updates(net_params, updates)
+        updates, new_opt_state = optimizer.update(grads, opt_state, net_params)
+        new_params = optax.apply_updates(net_params, updates)
         parts["grad_norm"] = optax.tree.norm(grads)
-        return (net_params, opt_state), parts
+        if kl_limit is not None:
+            stopped = stopped | (parts["approx_kl"] > kl_limit)
+            keep = lambda old, new: jax.tree.map(
+                lambda o, n: jnp.where(stopped, o, n), old, new)
+            new_params, new_opt_state = keep(net_params, new_params), keep(opt_state,
+                                                                           new_opt_state)
+        parts["steps_taken"] = (~stopped).astype(jnp.float32)
+        return (new_params, new_opt_state, stopped), parts
 
     def epoch(carry, key):
         order = jax.random.permutation(key, batch_size)
@@ -82,15 +110,23 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
         return jax.lax.scan(minibatch_step, carry, shuffled)
 
     key, key_epochs = jax.random.split(runner.key)
-    (net_params, opt_state), parts = jax.lax.scan(
-        epoch, (runner.net_params, runner.opt_state),
+    (net_params, opt_state, _), parts = jax.lax.scan(
+        epoch, (runner.net_params, runner.opt_state, jnp.zeros((), bool)),
         jax.random.split(key_epochs, ppo_config.epochs))
     runner = runner.replace(net_params=net_params, opt_state=opt_state, key=key,
                             update=runner.update + 1)
     metrics = episode_summary(episodes)
+    steps_taken = jnp.mean(parts.pop("steps_taken"))
     metrics.update({k: jnp.mean(v[-1]) for k, v in parts.items()})
+    # Means over the whole update, not its last epoch.
+    metrics["approx_kl_max"] = jnp.max(parts["approx_kl"])
+    metrics["steps_taken"] = steps_taken
+    metrics["explained_variance"] = explained
     metrics["value_mean"] = (jnp.mean(transitions.team_value) if team else
                              masked_mean(transitions.value, transitions.active))
+    if ppo_config.value_norm:
+        metrics["return_mean"], metrics["return_std"] = value_norm.moments(
+            runner.algo_state)
     return runner, metrics
 
 

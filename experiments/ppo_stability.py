@@ -1,0 +1,301 @@
+"""Keep what PPO learns (issue 24): why PPO finds narrow_passage's deconfliction and loses
+it, and which training levers keep it.
+
+    python experiments/ppo_stability.py check [--scenario narrow_passage] [--train-seed 0]
+        [--updates 80] [--curve-every 5] [--seeds 20] [--out results/stability] [--quick]
+    python experiments/ppo_stability.py ablation [--variants base,gamma999,...]
+        [--scenarios narrow_passage] [--train-seeds 0,1,2] [--updates 80]
+        [--curve-every 5] [--seeds 20] [--out results/stability] [--quick]
+
+``check`` (the decisive check): one run of jcbf.train's defaults, checkpointed every
+``--curve-every`` updates; every checkpoint plays the *search* seeds (1000..) with the
+mean action and with sampled actions, and reports the gamma-discounted team return that
+PPO maximises (the run's own reward, shaping included), the undiscounted return, episode
+success and success. If a later checkpoint has the higher discounted return but the lower
+success, the objective itself prefers what training converges to.
+
+``ablation``: one lever at a time (:data:`VARIANTS`), each trained with every training
+seed; learning curves on the search seeds every ``--curve-every`` updates, the
+``best``-on-search checkpoint (episode success, then fewer deep collisions) and the last
+one, both played on the *test* seeds (0..) only for the final table, with a stability
+column (last minus best success on the search seeds).
+
+Writes in OUT: check.json / check.md, or ablation.json / ablation.md and
+<scenario>_curves.png; the reported runs' metrics.csv are copied beside them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jcbf import paper as ex
+from jcbf.cli.common import Parser, cli_main
+from jcbf.common.errors import InputError
+from jcbf.common.files import write_json, write_text
+from jcbf.config import PPOConfig, TrainConfig
+from jcbf.paper.learned import (
+    OBJECTIVE_METRICS,
+    curve_checkpoints,
+    objective_curve,
+)
+from jcbf.paper.runs import log, train_or_load
+from jcbf.paper.seeds import split_seeds
+from jcbf.plot.style import new_figure, save_png
+from jcbf.runs import METRICS_FILE
+from jcbf.scenarios import get_scenario
+
+QUICK = {"updates": 2, "curve_every": 1, "seeds": 2, "max_steps": 20,
+         "ppo": PPOConfig(num_envs=8, num_steps=8, epochs=1, minibatches=2)}
+
+
+def base_config(scenario: str, seed: int, updates: int, curve_every: int,
+                ppo: PPOConfig | None = None) -> TrainConfig:
+    """jcbf.train's defaults on `scenario`, checkpointed every `curve_every` updates."""
+    config = TrainConfig(scenario=scenario, seed=seed, updates=updates, eval_episodes=0,
+                         ppo=ppo or PPOConfig())
+    return curve_checkpoints(config, curve_every)
+
+
+def check_table(points: list[dict[str, Any]], gamma: float) -> str:
+    """Markdown: one row per checkpoint, mean-action and sampled columns."""
+    header = ["update"] + [f"{mode} {name}" for mode in ("mean", "sampled")
+                           for name in OBJECTIVE_METRICS[:4]]
+    rows = [[str(p["update"])] + [f"{p[mode][name]:.3f}" for mode in ("mean", "sampled")
+                                  for name in OBJECTIVE_METRICS[:4]] for p in points]
+    note = (f"Discounted: gamma = {gamma}, the run's training reward (collision penalty "
+            "included), before PPO's constant reward_scale.")
+    return ex.markdown_table(header, rows) + "\n\n" + note + "\n"
+
+
+def verdict(points: list[dict[str, Any]], mode: str) -> dict[str, Any]:
+    """The peak (best episode success) and the last checkpoint of `mode`, and whether the
+    objective (discounted return) prefers the last one."""
+    peak = max(points, key=lambda p: (p[mode]["episode_success"], -p["update"]))
+    last = points[-1]
+    return {
+        "mode": mode, "peak_update": peak["update"], "last_update": last["update"],
+        "peak": peak[mode], "last": last[mode],
+        "objective_prefers_last": last[mode]["discounted_return"]
+        > peak[mode]["discounted_return"],
+        "undiscounted_prefers_last": last[mode]["return"] > peak[mode]["return"],
+    }
+
+
+def run_check(args, quick: bool) -> int:
+    scenario = get_scenario(args.scenario)
+    updates = QUICK["updates"] if quick else args.updates
+    curve_every = QUICK["curve_every"] if quick else args.curve_every
+    num_seeds = QUICK["seeds"] if quick else args.seeds
+    max_steps = QUICK["max_steps"] if quick else None
+    search, _ = split_seeds(num_seeds)
+    config = base_config(args.scenario, args.train_seed, updates, curve_every,
+                         QUICK["ppo"] if quick else None)
+    out = Path(args.out)
+    run_dir = out / "runs" / args.scenario / "base" / f"seed{args.train_seed}"
+    policy = train_or_load(config, scenario, run_dir)
+    gamma = config.ppo.gamma
+    log(f"objective check: {len(search)} search seeds x {updates // curve_every} "
+        "checkpoints, mean and sampled actions...")
+    points = objective_curve(policy, scenario, search, gamma, max_steps)
+    result = {"scenario": args.scenario, "search_seeds": search, "gamma": gamma,
+              "run": policy.describe(), "checkpoints": points,
+              "verdict": [verdict(points, "mean"), verdict(points, "sampled")]}
+    write_json(out / "check.json", ex.jsonable(result))
+    write_text(out / "check.md", check_table(points, gamma))
+    shutil.copyfile(run_dir / METRICS_FILE, out / f"check_{args.scenario}_metrics.csv")
+    for v in result["verdict"]:
+        log(f"{v['mode']}: peak at {v['peak_update']} (episode success "
+            f"{v['peak']['episode_success']:.2f}, discounted {v['peak']['discounted_return']:.2f},"
+            f" return {v['peak']['return']:.2f}); last {v['last_update']} "
+            f"({v['last']['episode_success']:.2f}, {v['last']['discounted_return']:.2f}, "
+            f"{v['last']['return']:.2f}); objective prefers last: "
+            f"{v['objective_prefers_last']}")
+    print(f"wrote {out / 'check.json'} and {out / 'check.md'}")
+    return 0
+
+
+def _ppo(**kw):
+    return lambda c: dataclasses.replace(c, ppo=dataclasses.replace(c.ppo, **kw))
+
+
+def _controller(**kw):
+    return lambda c: dataclasses.replace(c, controller=dataclasses.replace(c.controller,
+                                                                           **kw))
+
+
+# One lever at a time (issue 24), each a change of jcbf.train's defaults:
+# name -> (what it changes, config -> config).
+VARIANTS = {
+    "base": ("jcbf.train's defaults", lambda c: c),
+    "gamma999": ("gamma = 0.999 (a horizon of ~1000 steps, not ~100)", _ppo(gamma=0.999)),
+    "bonus": ("completion bonus 100 when the last agent reaches",
+              _controller(completion_bonus=100.0)),
+    "unfinished": ("cost 0.5 per agent-step away from the goal",
+                   _controller(unfinished_cost=0.5)),
+    "critic": ("running return normalisation, no value clip, the critic's own clip",
+               _ppo(value_norm=True, clip_value=False, critic_max_grad_norm=0.5)),
+    "hold10": ("exploration noise held for 10 steps (0.5 s)", _ppo(noise_hold=10)),
+    "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0",
+              _ppo(target_kl=0.02, lr_decay_updates=80)),
+}
+# The final table's columns (test seeds, mean action).
+TABLE_METRICS = ("episode_success", "success", "deep_collisions", "spl", "pct_speed")
+
+
+def best_point(curve: list[dict[str, Any]]) -> dict[str, Any]:
+    """The best checkpoint on the search seeds: highest episode success, then fewest deep
+    collisions, then the later update."""
+    return max(curve, key=lambda p: (p["episode_success"], -p["deep_collisions"],
+                                     p["update"]))
+
+
+def stability(curve: list[dict[str, Any]], threshold: float = ex.QUALITY) -> dict[str, Any]:
+    """Last minus best episode success on the search seeds, and, once the run first
+    reaches `threshold`, the largest drop of a later checkpoint below the best."""
+    best = best_point(curve)["episode_success"]
+    first = next((k for k, p in enumerate(curve) if p["episode_success"] >= threshold), None)
+    drop = (None if first is None else
+            best - min(p["episode_success"] for p in curve[first:]))
+    return {"last_minus_best": curve[-1]["episode_success"] - best,
+            "first_reached": None if first is None else curve[first]["update"],
+            "drop_after_reaching": drop}
+
+
+def run_ablation(args, quick: bool) -> int:
+    names = [v.strip() for v in args.variants.split(",") if v.strip()]
+    for name in names:
+        if name not in VARIANTS:
+            raise InputError.for_field("variants", f"unknown variant {name!r}; choose from "
+                                       f"{', '.join(VARIANTS)}")
+    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    train_seeds = [int(s) for s in args.train_seeds.split(",")] if not quick else [0]
+    updates = QUICK["updates"] if quick else args.updates
+    curve_every = QUICK["curve_every"] if quick else args.curve_every
+    num_seeds = QUICK["seeds"] if quick else args.seeds
+    max_steps = QUICK["max_steps"] if quick else None
+    search, test = split_seeds(num_seeds)
+    out = Path(args.out)
+    results: dict[str, Any] = {"search_seeds": search, "test_seeds": test,
+                               "train_seeds": train_seeds, "updates": updates,
+                               "curve_every": curve_every, "scenarios": {}}
+    lines = []
+    for scenario_name in scenarios:
+        scenario = get_scenario(scenario_name)
+        rows, per_variant = [], {}
+        for name in names:
+            describe, change = VARIANTS[name]
+            seeds_out = []
+            for seed in train_seeds:
+                config = change(base_config(scenario_name, seed, updates, curve_every,
+                                            QUICK["ppo"] if quick else None))
+                run_dir = out / "runs" / scenario_name / name / f"seed{seed}"
+                policy = train_or_load(config, scenario, run_dir)
+                curve = ex.learned.learning_curve(policy, scenario, search, max_steps)
+                best = best_point(curve)
+                tested = {}
+                for which, step in (("best", best["update"]), ("last", curve[-1]["update"])):
+                    loaded = ex.learned.checkpoint_policy(policy, step)
+                    ev = ex.evaluate_online(loaded, scenario, test, max_steps)
+                    tested[which] = {"update": step, **{m: float(np.mean(ev.metrics[m]))
+                                                        for m in TABLE_METRICS}}
+                seeds_out.append({"train_seed": seed, "run": str(run_dir),
+                                  "train_config": ex.jsonable(policy.describe()),
+                                  "curve": curve, "best_on_search": best,
+                                  "stability": stability(curve), "test": tested,
+                                  "minutes": curve[-1]["minutes"],
+                                  "env_steps": curve[-1]["env_steps"]})
+                metrics_copy = out / "metrics" / scenario_name / name / f"seed{seed}.csv"
+                metrics_copy.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copyfile(run_dir / METRICS_FILE, metrics_copy)
+            per_variant[name] = {"describe": describe, "seeds": seeds_out}
+            rows.append(_table_row(name, seeds_out))
+            write_json(out / "ablation.json", ex.jsonable(results | {"scenarios": {
+                **results["scenarios"], scenario_name: per_variant}}))
+        results["scenarios"][scenario_name] = per_variant
+        _plot(per_variant, out / f"{scenario_name}_curves.png", scenario_name)
+        lines += [f"## {scenario_name}", "", ex.markdown_table(TABLE_HEADER, rows), ""]
+    lines += [_LEGEND]
+    write_json(out / "ablation.json", ex.jsonable(results))
+    write_text(out / "ablation.md", "\n".join(lines) + "\n")
+    print(f"wrote {out / 'ablation.json'} and {out / 'ablation.md'}")
+    return 0
+
+
+TABLE_HEADER = ["variant", "best: episode success", "best: deep coll.", "last: episode success",
+                "last: deep coll.", "last: SPL", "last: PCTSpeed", "stability (search)",
+                "minutes"]
+_LEGEND = ("Test seeds 0..S-1, mean action, mean +- std over the training seeds. *best*: "
+           "the checkpoint with the highest episode success on the search seeds (then "
+           "fewer deep collisions); *last*: the final checkpoint. Stability: last minus "
+           "best episode success on the search seeds. Minutes: the updates only.")
+
+
+def _mean_std(values) -> str:
+    values = np.asarray(values, np.float64)
+    std = values.std(ddof=1) if len(values) > 1 else 0.0
+    return f"{values.mean():.2f} ± {std:.2f}"
+
+
+def _table_row(name: str, seeds_out: list[dict[str, Any]]) -> list[str]:
+    pick = lambda which, m: [s["test"][which][m] for s in seeds_out]
+    return [name, _mean_std(pick("best", "episode_success")),
+            _mean_std(pick("best", "deep_collisions")),
+            _mean_std(pick("last", "episode_success")),
+            _mean_std(pick("last", "deep_collisions")), _mean_std(pick("last", "spl")),
+            _mean_std(pick("last", "pct_speed")),
+            _mean_std([s["stability"]["last_minus_best"] for s in seeds_out]),
+            _mean_std([s["minutes"] for s in seeds_out])]
+
+
+def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
+    """Search-seed episode success against updates: one panel per variant, one line per
+    training seed."""
+    fig = new_figure((3.0 * len(per_variant), 2.8))
+    axes = np.atleast_1d(fig.subplots(1, len(per_variant), sharey=True))
+    for ax, (name, entry) in zip(axes, per_variant.items(), strict=True):
+        for k, seed in enumerate(entry["seeds"]):
+            ax.plot([p["update"] for p in seed["curve"]],
+                    [p["episode_success"] for p in seed["curve"]], marker="o", ms=2,
+                    color=f"C{k}", label=f"seed {seed['train_seed']}")
+        ax.axhline(ex.QUALITY, color="k", ls="--", lw=0.7)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("update")
+        ax.set_ylim(-0.02, 1.02)
+    axes[0].set_ylabel(f"episode success, search seeds ({title})")
+    axes[0].legend(fontsize=7)
+    save_png(fig, path)
+
+
+@cli_main
+def main(argv: list[str] | None = None) -> int:
+    parser = Parser(prog="python experiments/ppo_stability.py",
+                    description=__doc__.split("\n\n")[0])
+    parser.add_argument("what", choices=("check", "ablation"))
+    parser.add_argument("--scenario", default="narrow_passage", help="check's scenario")
+    parser.add_argument("--train-seed", type=int, default=0, help="check's training seed")
+    parser.add_argument("--variants", default=",".join(VARIANTS),
+                        help=f"ablation rows, from: {', '.join(VARIANTS)}")
+    parser.add_argument("--scenarios", default="narrow_passage", help="ablation scenarios")
+    parser.add_argument("--train-seeds", default="0,1,2", help="ablation training seeds")
+    parser.add_argument("--updates", type=int, default=80)
+    parser.add_argument("--curve-every", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=20,
+                        help="search seeds 1000.. (and test seeds 0..) per evaluation")
+    parser.add_argument("--out", default="results/stability")
+    parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
+    args = parser.parse_args(argv)
+    for name in ("updates", "curve_every", "seeds"):
+        if getattr(args, name) < 1:
+            raise InputError.for_field(name.replace("_", "-"), "must be >= 1")
+    if args.what == "ablation":
+        return run_ablation(args, args.quick)
+    return run_check(args, args.quick)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,225 @@
+"""The training levers of issue 24 against hand values: completion shaping, running return
+statistics, explained variance, the KL guard, held noise, the learning-rate decay,
+separate actor and critic clips, and a resume that carries their state."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from conftest import make_scenario
+
+from jcbf import policies, train
+from jcbf.config import ControllerConfig, PolicyConfig, PPOConfig, TrainConfig
+from jcbf.model import env
+from jcbf.train import ppo
+from jcbf.train.ppo import value_norm
+from jcbf.train.ppo.losses import explained_variance
+from jcbf.train.state import ACTOR_KEYS, actor_critic_labels
+
+# The tiny problem of tests/test_ppo.py (a two-agent swap, 5-step episodes).
+SCENARIO = make_scenario([[-0.7, 0.5], [0.7, -0.5]], [[0.7, 0.5], [-0.7, -0.5]],
+                         [[0.0, 0.0]], max_steps=5, perturb=0.1)
+BASE = PPOConfig(num_envs=4, num_steps=8, epochs=2, minibatches=2)
+POLICY_CONFIG = PolicyConfig(hidden=16)
+ENV_PARAMS = env.make_env_params(SCENARIO, ControllerConfig(collision_penalty=5.0))
+
+
+def _shaping_params(bonus, cost, num_agents=3, real=3):
+    scenario = make_scenario([[2.0 * i, 0.0] for i in range(real)],
+                             [[2.0 * i, 1.0] for i in range(real)], [[0.0, 5.0]])
+    return env.make_env_params(scenario, ControllerConfig(completion_bonus=bonus,
+                                                          unfinished_cost=cost),
+                               num_agents=num_agents)
+
+
+def test_completion_shaping_hand_values():
+    params = _shaping_params(bonus=6.0, cost=0.5, num_agents=4, real=3)  # agent 3: padding
+    before = jnp.array([True, False, False, True])
+    # The last two agents arrive together: they split the bonus; both paid the cost.
+    after = jnp.array([True, True, True, True])
+    np.testing.assert_allclose(env.completion_shaping(before, after, params),
+                               [0.0, 3.0 - 0.5, 3.0 - 0.5, 0.0])
+    # One still away: no bonus, the cost for the two that started the step away.
+    after = jnp.array([True, True, False, True])
+    np.testing.assert_allclose(env.completion_shaping(before, after, params),
+                               [0.0, -0.5, -0.5, 0.0])
+    # Already finished: nothing.
+    np.testing.assert_allclose(env.completion_shaping(after | True, after | True, params), 0.0)
+
+
+def test_completion_shaping_is_off_by_default_and_in_the_team_return():
+    scenario = SCENARIO
+    plain = env.make_env_params(scenario)
+    shaped = env.make_env_params(scenario, ControllerConfig(completion_bonus=10.0,
+                                                            unfinished_cost=0.25))
+    state = env.reset(jax.random.PRNGKey(0), plain)
+    theta = jnp.ones((2, 4))
+    _, r_plain, _, _ = env.step(state, theta, plain)
+    _, r_shaped, _, _ = env.step(state, theta, shaped)
+    # First step: both agents away and neither arrives: only the cost.
+    np.testing.assert_allclose(r_shaped, r_plain - 0.25, rtol=1e-6)
+    before = jnp.zeros(2, bool)
+    assert float(jnp.sum(env.completion_shaping(before, ~before, plain))) == 0.0
+
+
+def test_value_norm_statistics_hand_values():
+    stats = value_norm.init()
+    assert [float(x) for x in value_norm.moments(stats)] == [0.0, 1.0]
+    stats = value_norm.update(stats, jnp.array([1.0, 3.0, 100.0]),
+                              jnp.array([True, True, False]))
+    mean, std = value_norm.moments(stats)  # the first batch's own moments (debiased)
+    np.testing.assert_allclose([mean, std], [2.0, 1.0], rtol=1e-5)
+    stats = value_norm.update(stats, jnp.array([5.0, 5.0]), jnp.array([True, True]))
+    d = value_norm.DECAY
+    w = d * (1 - d) + (1 - d)
+    m = (d * (1 - d) * 2.0 + (1 - d) * 5.0) / w
+    s = (d * (1 - d) * 5.0 + (1 - d) * 25.0) / w
+    mean, std = value_norm.moments(stats)
+    np.testing.assert_allclose([mean, std], [m, np.sqrt(s - m * m)], rtol=1e-5)
+    x = jnp.array([-1.0, 0.5, 7.0])
+    np.testing.assert_allclose(value_norm.denormalize(stats, value_norm.normalize(stats, x)),
+                               x, rtol=1e-5)
+
+
+def test_explained_variance_hand_values():
+    returns = jnp.array([1.0, 2.0, 3.0, 4.0, 99.0])
+    mask = jnp.array([True, True, True, True, False])
+    assert float(explained_variance(returns, returns, mask)) == 1.0
+    assert float(explained_variance(jnp.full(5, 2.5), returns, mask)) == 0.0
+    # Residuals (0.5, -0.5, 0.5, -0.5): variance 0.25 against 1.25.
+    values = returns + jnp.array([-0.5, 0.5, -0.5, 0.5, 0.0])
+    np.testing.assert_allclose(explained_variance(values, returns, mask), 1 - 0.25 / 1.25,
+                               rtol=1e-6)
+
+
+def _runner(config: PPOConfig, seed: int = 0):
+    return ppo.init_runner(jax.random.PRNGKey(seed), ENV_PARAMS, config, POLICY_CONFIG)
+
+
+def _adam_count(opt_state) -> int:
+    counts = [s.count for s in jax.tree.leaves(
+        opt_state, is_leaf=lambda x: isinstance(x, optax.ScaleByAdamState))
+        if isinstance(s, optax.ScaleByAdamState)]
+    return int(counts[0])
+
+
+def test_kl_guard_stops_the_epochs_in_a_hand_case():
+    # The first minibatch starts at the rollout's policy (KL exactly 0) and is taken; the
+    # second has moved past any positive limit, so it and every later one are skipped.
+    guarded = dataclasses.replace(BASE, target_kl=1e-12)
+    runner, metrics = ppo.compiled_update(_runner(guarded), ENV_PARAMS, guarded,
+                                          POLICY_CONFIG)
+    assert _adam_count(runner.opt_state) == 1
+    np.testing.assert_allclose(metrics["steps_taken"], 1 / (BASE.epochs * BASE.minibatches))
+    # A limit nothing reaches takes every step, as without the guard, bit for bit.
+    loose = dataclasses.replace(BASE, target_kl=1e9)
+    runner_loose, _ = ppo.compiled_update(_runner(loose), ENV_PARAMS, loose, POLICY_CONFIG)
+    runner_plain, _ = ppo.compiled_update(_runner(BASE), ENV_PARAMS, BASE, POLICY_CONFIG)
+    assert _adam_count(runner_loose.opt_state) == BASE.epochs * BASE.minibatches
+    for a, b in zip(jax.tree.leaves(runner_loose.net_params),
+                    jax.tree.leaves(runner_plain.net_params), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_held_noise_persists_and_the_ratio_uses_the_applied_action():
+    hold = 3
+    config = dataclasses.replace(BASE, noise_hold=hold, num_steps=7)
+    runner = _runner(config)
+    collect = jax.jit(ppo.collect, static_argnums=(2, 3))
+    runner2, transitions, _ = collect(runner, ENV_PARAMS, config, POLICY_CONFIG)
+    out = jax.vmap(jax.vmap(policies.apply_graph, in_axes=(None, 0, None)),
+                   in_axes=(None, 0, None))(runner.net_params, transitions.graph,
+                                            POLICY_CONFIG)
+    std = jnp.exp(out.log_std)
+    noise = np.asarray((transitions.z - out.mean) / std)  # [T, E, N, 4]
+    t = np.asarray(transitions.state.t)  # [T, E] the clock at each step
+    held_steps = redrawn = 0
+    for k in range(1, t.shape[0]):
+        for e in range(t.shape[1]):
+            if t[k, e] % hold:  # not a redraw step: the previous step's draw
+                np.testing.assert_allclose(noise[k, e], noise[k - 1, e], atol=1e-4)
+                held_steps += 1
+            else:
+                redrawn += 1
+                assert np.max(np.abs(noise[k, e] - noise[k - 1, e])) > 1e-3
+    assert held_steps > 0 and redrawn > 0
+    # The stored log-probability is the density of the applied (held-noise) action.
+    np.testing.assert_allclose(transitions.log_prob,
+                               policies.log_prob_raw(transitions.z, out.mean, out.log_std),
+                               rtol=1e-5, atol=1e-5)
+    # The last draws travel to the next update.
+    np.testing.assert_allclose(runner2.algo_state["noise"], noise[-1], atol=1e-4)
+
+
+def test_linear_learning_rate_decay_reaches_zero():
+    config = dataclasses.replace(BASE, lr_decay_updates=1, epochs=1, minibatches=2)
+    opt = ppo.make_optimizer(config)
+    params = {"params": {"actor": {"w": jnp.ones(3)}, "critic": {"w": jnp.ones(2)}}}
+    grads = jax.tree.map(lambda x: 0.1 * jnp.ones_like(x), params)
+    state = opt.init(params)
+    first, state = opt.update(grads, state, params)
+    second, state = opt.update(grads, state, params)
+    third, _ = opt.update(grads, state, params)
+    # A constant gradient g makes every bias-corrected Adam step -lr_k g / (|g| + eps);
+    # lr_k = lr (1 - k / 2) over the 2 steps of the one decay update, then 0.
+    step = 0.1 / (0.1 + 1e-5)
+    for k, update in enumerate((first, second, third)):
+        np.testing.assert_allclose(update["params"]["actor"]["w"],
+                                   -config.learning_rate * max(1 - k / 2, 0.0) * step,
+                                   rtol=1e-5, atol=1e-12)
+
+
+def test_separate_clips_keep_the_actor_update_independent_of_the_critic():
+    params = policies.init(jax.random.PRNGKey(0), ENV_PARAMS, POLICY_CONFIG)
+    labels = actor_critic_labels(params)
+    assert {k for k, v in labels["params"].items()
+            if set(jax.tree.leaves(v)) == {"actor"}} == set(ACTOR_KEYS)
+    separate = dataclasses.replace(BASE, critic_max_grad_norm=0.5)
+
+    def grads_with(critic_scale):
+        return {"params": {k: jax.tree.map(
+            lambda x, k=k: jnp.full_like(x, 1e-7 if k in ACTOR_KEYS else critic_scale), v)
+            for k, v in params["params"].items()}}
+
+    def actor_update(config, critic_scale):
+        opt = ppo.make_optimizer(config)
+        updates, _ = opt.update(grads_with(critic_scale), opt.init(params), params)
+        return np.concatenate([np.ravel(x) for k in ACTOR_KEYS
+                               for x in jax.tree.leaves(updates["params"][k])])
+
+    # Separate clips: a huge critic gradient leaves the actor's step as it is.
+    np.testing.assert_array_equal(actor_update(separate, 1e3), actor_update(separate, 0.0))
+    # One global clip: the critic's gradient scales the actor's down.
+    joint = actor_update(BASE, 1e3)
+    assert np.max(np.abs(joint)) < 0.5 * np.max(np.abs(actor_update(BASE, 0.0)))
+
+
+def test_value_norm_update_learns_standardised_targets():
+    config = dataclasses.replace(BASE, value_norm=True, clip_value=False)
+    runner = _runner(config)
+    assert float(runner.algo_state["return_weight"]) == 0.0
+    runner, metrics = ppo.compiled_update(runner, ENV_PARAMS, config, POLICY_CONFIG)
+    assert float(runner.algo_state["return_weight"]) == pytest.approx(1 - value_norm.DECAY)
+    assert np.isfinite(float(metrics["explained_variance"]))
+    assert float(metrics["return_std"]) > 0
+
+
+def test_resume_with_lever_state_is_bit_identical(tmp_path):
+    config = dataclasses.replace(
+        TrainConfig(), scenario=None, scenario_file="tiny.json", updates=4,
+        checkpoint_every=2, eval_episodes=0, policy=POLICY_CONFIG,
+        ppo=dataclasses.replace(BASE, value_norm=True, noise_hold=3, target_kl=0.05,
+                                lr_decay_updates=8, critic_max_grad_norm=1.0))
+    straight, _ = train.train(config, SCENARIO, tmp_path / "straight", progress=False)
+    train.train(dataclasses.replace(config, updates=2), SCENARIO, tmp_path / "half",
+                progress=False)
+    resumed, _ = train.train(config, SCENARIO, tmp_path / "half", resume=True,
+                             progress=False)
+    assert set(resumed.algo_state) == {"noise", *value_norm.KEYS}
+    for a, b in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
