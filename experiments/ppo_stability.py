@@ -140,8 +140,8 @@ VARIANTS = {
     "critic": ("running return normalisation, no value clip, the critic's own clip",
                _ppo(value_norm=True, clip_value=False, critic_max_grad_norm=0.5)),
     "hold10": ("exploration noise held for 10 steps (0.5 s)", _ppo(noise_hold=10)),
-    "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0",
-              _ppo(target_kl=0.02, lr_decay_updates=80)),
+    "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0 at the end",
+              lambda c: _ppo(target_kl=0.02, lr_decay_updates=c.updates)(c)),
 }
 # The final table's columns (test seeds, mean action).
 TABLE_METRICS = ("episode_success", "success", "deep_collisions", "spl", "pct_speed")

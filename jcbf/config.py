@@ -404,6 +404,10 @@ class TrainConfig:
     checkpoint_every: int = 10
     keep_checkpoints: int = 3
     eval_episodes: int = 20
+    # Checkpoint selection (jcbf.runs.selection): every checkpoint's mean action plays this
+    # many held-out seeds (1000..), and the run records its best and last checkpoints.
+    # 0: no selection.
+    select_episodes: int = 0
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
     # The paper's reward plus a collision penalty: without it PPO learns aggressive
@@ -421,6 +425,7 @@ class TrainConfig:
         for name in ("updates", "checkpoint_every", "keep_checkpoints"):
             check_int(name, getattr(self, name), 1)
         check_int("eval_episodes", self.eval_episodes, 0)
+        check_int("select_episodes", self.select_episodes, 0)
         check_single_cap(self.controller, self.policy)
 
     @property

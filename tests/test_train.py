@@ -136,7 +136,8 @@ TINY_FLAGS = ["--num-envs", "4", "--num-steps", "8", "--no-progress"]
 def test_train_then_evaluate_cli(scenario_file, tmp_path, capsys):
     run_dir = tmp_path / "run"
     code = train_cli.main(["--scenario-file", str(scenario_file), "--out", str(run_dir),
-                       "--updates", "2", "--eval-episodes", "2", *TINY_FLAGS])
+                       "--updates", "2", "--eval-episodes", "2", "--select-episodes", "2",
+                       *TINY_FLAGS])
     assert code == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["updates"] == 2 and "eval" in summary
@@ -173,6 +174,22 @@ def test_train_then_evaluate_cli(scenario_file, tmp_path, capsys):
         assert np.all(record["cbf_params"][..., :2] >= 0.1 - 1e-6)
         assert np.all(record["cbf_params"][..., 2:] <= 2.0 + 1e-6)
 
+    # Selection: both checkpoints (2, and 3 after the resume) played seeds 1000, 1001;
+    # evaluate --step best plays the recorded best, and its scores on those seeds are the
+    # recorded ones (the evaluation CLI's own code path).
+    selected = runs.read_selection(run_dir)
+    assert [e["step"] for e in selected["checkpoints"]] == [2, 3]
+    assert selected["seeds"] == [1000, 1001] and selected["last"] == 3
+    best = next(e for e in selected["checkpoints"] if e["step"] == selected["best"])
+    code = evaluate_cli.main(["--checkpoint", str(run_dir), "--scenario-file", str(scenario_file),
+                              "--episodes", "2", "--first-seed", "1000", "--step", "best",
+                              "--figures", "0", "--out", str(tmp_path / "best")])
+    assert code == 0
+    result = json.loads((tmp_path / "best" / "eval.json").read_text())
+    assert result["step"] == selected["best"]
+    np.testing.assert_allclose(result["metrics"]["episode_success"]["mean"],
+                               best["episode_success"], atol=1e-6)
+
 
 @pytest.mark.parametrize("argv, message", [
     (["--scenario", "nope"], "unknown scenario"),
@@ -183,6 +200,10 @@ def test_train_then_evaluate_cli(scenario_file, tmp_path, capsys):
     (["--seed", str(2**32)], "--seed"),
     (["--checkpoint-every", "0"], "--checkpoint-every"),
     (["--eval-episodes", "-1"], "--eval-episodes"),
+    (["--select-episodes", "-1"], "--select-episodes"),
+    (["--noise-hold", "0"], "--noise-hold"),
+    (["--target-kl", "0"], "--target-kl"),
+    (["--value-norm", "maybe"], "--value-norm"),
     (["--learning-rate", "nan"], "--learning-rate"),
     (["--collision-penalty", "-1"], "--collision-penalty"),
     (["--resume"], "nothing to resume"),
@@ -201,6 +222,7 @@ def test_train_cli_rejects_bad_input(argv, message, tmp_path, capsys):
     (["--checkpoint", "/nonexistent/run"], "not a run folder"),
     (["--episodes", "0"], "--episodes"),
     (["--first-seed", "-3"], "--first-seed"),
+    (["--step", "newest"], "--step"),
 ])
 def test_evaluate_cli_rejects_bad_input(argv, message, tmp_path, capsys):
     base = {"--checkpoint": str(tmp_path), "--out": str(tmp_path / "eval")}

@@ -153,12 +153,31 @@ def add_checkpoint_slot_arguments(parser: argparse.ArgumentParser,
                                   slots_note: str = "--checkpoint only") -> None:
     """--step, --max-neighbours, --max-obstacles: which checkpoint of a run folder
     (--checkpoint only), and a robot controller's slots (`slots_note` in their help)."""
-    parser.add_argument("--step", type=int, default=None,
-                        help="checkpoint step (default: the newest; --checkpoint only)")
+    parser.add_argument("--step", default=None, metavar="best|last|N",
+                        help="checkpoint: best (on the selection seeds), last (default) "
+                             "or a step number (--checkpoint only)")
     parser.add_argument("--max-neighbours", type=int, default=None, metavar="K",
                         help=f"neighbour slots ({slots_note})")
     parser.add_argument("--max-obstacles", type=int, default=None, metavar="M",
                         help=f"obstacle slots ({slots_note})")
+
+
+def parse_step(text: str | None, flag: str = "--step") -> int | str | None:
+    """A checkpoint named on the command line: ``best`` (the best on the selection seeds,
+    :mod:`jcbf.runs.selection`), ``last`` or None (the newest: None) or a step number;
+    InputError naming `flag` otherwise."""
+    if text is None or text == "last":
+        return None
+    if text == "best":
+        return "best"
+    try:
+        value = int(text)
+    except ValueError:
+        raise InputError.for_field(flag, f"must be best, last or a checkpoint step, got "
+                                   f"{text!r}") from None
+    if value < 1:
+        raise InputError.for_field(flag, f"must be >= 1, got {value}")
+    return value
 
 
 def add_qp_rows_arguments(parser: argparse.ArgumentParser) -> None:

@@ -29,6 +29,7 @@ from jcbf.cli.common import (
     cli_main,
     controller_overrides_from_args,
     default_cap,
+    parse_step,
     scenario_from_args,
 )
 from jcbf.common.errors import InputError
@@ -60,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenario_arguments(parser)
     parser.add_argument("--episodes", type=int, default=20, help="episodes (>= 1)")
     parser.add_argument("--first-seed", type=int, default=0, help="seed of the first episode")
-    parser.add_argument("--step", type=int, default=None, help="checkpoint step (default newest)")
+    parser.add_argument("--step", default=None, metavar="best|last|N",
+                        help="checkpoint: best (on the selection seeds), last (default) or "
+                             "a step number")
     parser.add_argument("--stochastic", action="store_true",
                         help="sample the CBF parameters instead of using the policy mean")
     parser.add_argument("--solver", choices=SOLVERS, default=None,
@@ -104,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     check_writable(out_dir / evaluate.EVAL_FILE, "output folder")
     meta = {"checkpoint": None if run_dir is None else str(run_dir), "scenario": scenario.name}
     if args.policy == "online":
-        net_params, policy_config, step = load_policy(run_dir, args.step)
+        net_params, policy_config, step = load_policy(run_dir, parse_step(args.step))
         config = default_cap(_controller(run_dir, args), scenario, args)
         env_params = env.make_env_params(scenario, config)
         result = evaluate.evaluate_and_write(

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from jcbf.cli.common import Parser, add_checkpoint_slot_arguments, cli_main
+from jcbf.cli.common import Parser, add_checkpoint_slot_arguments, cli_main, parse_step
 from jcbf.common.errors import InputError
 from jcbf.config import CBF_PARAM_NAMES
 from jcbf.export.artifact import DEFAULT_PLATFORMS, KNOWN_PLATFORMS, export_controller
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     slots = dict(max_neighbours=args.max_neighbours, max_obstacles=args.max_obstacles)
     if args.checkpoint is not None:
-        controller = RobotController.from_run(args.checkpoint, args.step, **slots)
+        controller = RobotController.from_run(args.checkpoint, parse_step(args.step), **slots)
     else:
         if args.step is not None:
             raise InputError("--step can only be used with --checkpoint")

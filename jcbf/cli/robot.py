@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from jcbf.cli.common import Parser, add_checkpoint_slot_arguments, cli_main
+from jcbf.cli.common import Parser, add_checkpoint_slot_arguments, cli_main, parse_step
 from jcbf.common.errors import InputError
 from jcbf.export import loader
 from jcbf.robot import RobotController
@@ -56,7 +56,7 @@ def _act(args: argparse.Namespace):
             return loader.load(args.controller).act
         except loader.InputError as err:
             raise InputError.for_field(err.field, err.detail, err.sep) from None
-    controller = RobotController.from_run(args.checkpoint, args.step,
+    controller = RobotController.from_run(args.checkpoint, parse_step(args.step),
                                           max_neighbours=args.max_neighbours,
                                           max_obstacles=args.max_obstacles)
     return lambda observation: controller.act(observation).to_dict()

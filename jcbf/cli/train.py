@@ -7,7 +7,8 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--agents N --obstacles M [--layout-seed S] [--goal-distance L] \
          [--layout-perturb P]  (with --scenario random)] \
         [--num-envs E] [--num-steps T] [--updates U] [--seed S] [--solver exact|osqp] \
-        [--checkpoint-every K] [--eval-episodes N] [--learning-rate LR] \
+        [--checkpoint-every K] [--eval-episodes N] [--select-episodes S] \
+        [--learning-rate LR] \
         [--epochs K] [--minibatches B] [--objective team|individual] \
         [--truncation bootstrap|cut] [--neighbour-model velocity|reciprocal] \
         [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed] \
@@ -101,6 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--solver", choices=SOLVERS, help="QP solver (default exact)")
     parser.add_argument("--checkpoint-every", type=int, help="updates between checkpoints")
     parser.add_argument("--eval-episodes", type=int, help="evaluation episodes at the end")
+    parser.add_argument("--select-episodes", type=int,
+                        help="every checkpoint plays this many held-out seeds (1000..) and "
+                             "the run records its best and last (default 0: no selection)")
     parser.add_argument("--learning-rate", type=float, help="Adam learning rate")
     parser.add_argument("--neighbour-model", choices=NEIGHBOUR_MODELS,
                         help="agent CBF rows: velocity (DESIGN, default) or reciprocal "
@@ -157,7 +161,8 @@ _FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
     "--num-envs": ("num_envs", "ppo"), "--num-steps": ("num_steps", "ppo"),
     "--learning-rate": ("learning_rate", "ppo"), "--updates": ("updates", None),
     "--seed": ("seed", None), "--checkpoint-every": ("checkpoint_every", None),
-    "--eval-episodes": ("eval_episodes", None), "--epochs": ("epochs", "ppo"),
+    "--eval-episodes": ("eval_episodes", None),
+    "--select-episodes": ("select_episodes", None), "--epochs": ("epochs", "ppo"),
     "--minibatches": ("minibatches", "ppo"), "--objective": ("objective", "ppo"),
     "--gamma": ("gamma", "ppo"), "--ent-coef": ("ent_coef", "ppo"),
     "--critic-max-grad-norm": ("critic_max_grad_norm", "ppo"),

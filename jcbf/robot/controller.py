@@ -148,13 +148,14 @@ class RobotController:
         return self
 
     @classmethod
-    def from_run(cls, run_dir: str | Path, step: int | None = None, *,
+    def from_run(cls, run_dir: str | Path, step: int | str | None = None, *,
                  max_neighbours: int | None = None, max_obstacles: int | None = None
                  ) -> RobotController:
         """The trained GNN policy of a ``jcbf.train`` run folder (its newest checkpoint,
-        or `step`), with the run's controller config (constants, neighbour model,
-        solver). Default slots also cover the training scenario's other robots and
-        obstacles. InputError naming ``run_dir`` (or ``step``) when it cannot be read."""
+        or `step`: a number or ``"best"``, :mod:`jcbf.runs.selection`), with the run's
+        controller config (constants, neighbour model, solver). Default slots also cover
+        the training scenario's other robots and obstacles. InputError naming ``run_dir``
+        (or ``step``) when it cannot be read."""
         # jcbf.train knows the checkpoint's layout (an orbax RunnerState); imported here
         # so that a controller built from parameters never loads orbax or optax.
         from jcbf.runs import load_policy, read_run_config, run_scenario

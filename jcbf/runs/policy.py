@@ -17,7 +17,7 @@ import orbax.checkpoint as ocp
 from jcbf import policies
 from jcbf.common.errors import InputError
 from jcbf.model import env
-from jcbf.runs import checkpoint
+from jcbf.runs import checkpoint, selection
 from jcbf.runs.files import read_run_config, run_scenario
 
 
@@ -37,9 +37,30 @@ def _restore(mngr, step: int, abstract):
     return mngr.restore(step, args=args)["net_params"]
 
 
-def load_policy(run_dir: Path, step: int | None = None):
-    """(net_params, policy_config, step) from a run folder's checkpoint (default newest;
-    an unreadable newest one is skipped with a warning, as when resuming).
+def _load_best(run_dir: Path, abstract):
+    """The network of the run's best checkpoint (:mod:`jcbf.runs.selection`)."""
+    step = selection.best_step(run_dir)
+    if not (run_dir / selection.BEST_DIR).is_dir():
+        raise InputError.for_field("step", f"best: '{run_dir}' has no {selection.BEST_DIR}/")
+    mngr = selection.best_manager(run_dir, item_handlers=ocp.PyTreeCheckpointHandler())
+    try:
+        if step not in mngr.all_steps():
+            raise InputError.for_field(
+                "step", f"best: checkpoint {step} is not in '{mngr.directory}' (an "
+                "interrupted run: resume it to replay its selection)")
+        try:
+            return _restore(mngr, step, abstract)
+        except Exception as err:  # orbax raises many kinds for damaged files
+            raise InputError(f"best checkpoint {step} in '{mngr.directory}' is unreadable "
+                             f"({type(err).__name__})") from None
+    finally:
+        mngr.close()
+
+
+def load_policy(run_dir: Path, step: int | str | None = None):
+    """(net_params, policy_config, step) from a run folder's checkpoint: `step` a number,
+    ``"best"`` (the best on the selection seeds, :mod:`jcbf.runs.selection`) or None (the
+    newest; an unreadable newest one is skipped with a warning, as when resuming).
 
     Errors name the field ``step`` (the checkpoint asked for) or the run folder."""
     loading = load_policies(run_dir, [step])
@@ -61,6 +82,10 @@ def load_policies(run_dir: Path, steps):
     try:
         available = checkpoint.available_steps(mngr)
         for step in steps:
+            if step == "best":
+                yield _load_best(run_dir, abstract), policy_config, selection.best_step(
+                    run_dir)
+                continue
             if step is not None and step not in available:
                 raise InputError.for_field("step", f"{step}: no such checkpoint; "
                                            f"available: {available}")

@@ -4,8 +4,10 @@ The host only moves a dict of scalars per update off the device; everything else
 (collection, GAE, PPO epochs or the APG window) happens inside the update
 (:func:`jcbf.train.ppo.update.update`, :func:`jcbf.train.apg.update.apg_update`). It shows
 a progress bar, appends ``metrics.csv`` and TensorBoard scalars, checkpoints every K
-updates and at the end, and finally draws the learning curve and evaluates the policy
-(:mod:`jcbf.evaluate`) into the run folder (:mod:`jcbf.runs`).
+updates and at the end (with ``select_episodes``, each checkpoint also plays the selection
+seeds and the run records its best and last, :mod:`jcbf.runs.selection`), and finally
+draws the learning curve and evaluates the policy (:mod:`jcbf.evaluate`) into the run
+folder (:mod:`jcbf.runs`).
 
 ``resume=True`` continues from the newest readable checkpoint with the saved config and
 RNG stream, so an interrupted run ends with the same parameters as an uninterrupted one.
@@ -25,7 +27,7 @@ from jcbf.config import TrainConfig
 from jcbf.evaluate import evaluate_and_write
 from jcbf.model import env
 from jcbf.plot import plot_learning_curve
-from jcbf.runs import checkpoint
+from jcbf.runs import checkpoint, selection
 from jcbf.runs.files import EVAL_DIR, LEARNING_CURVE_FILE
 from jcbf.scenarios import Scenario
 from jcbf.train.apg.update import compile_apg_update
@@ -41,6 +43,17 @@ def check_devices(config: TrainConfig) -> int:
         raise InputError.for_field("num_envs", f"({config.num_envs}) must be divisible "
                                    f"by the number of devices ({num_devices})")
     return num_devices
+
+
+def _select(run_dir: Path, step: int, runner, config: TrainConfig, env_params,
+            seeds: list[int], bar) -> None:
+    """Play checkpoint `step` on the selection seeds and record it (jcbf.runs.selection)."""
+    net_params = jax.device_get(runner.net_params)
+    scores = selection.play_checkpoint(net_params, config.policy, env_params, seeds)
+    if selection.record(run_dir, step, scores, net_params, seeds):
+        bar.write(f"update {step}: new best on {len(seeds)} selection seeds (episode "
+                  f"success {scores['episode_success']:.2f}, deep collisions "
+                  f"{scores['deep_collisions']:.2f})")
 
 
 def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool = False,
@@ -67,6 +80,9 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
     # orbax coordinates the checkpoint writes itself.
     primary = jax.process_index() == 0
     log = MetricsLog(run_dir, start, write=primary)
+    select_seeds = selection.selection_seeds(config.select_episodes)
+    if select_seeds and primary:
+        selection.truncate(run_dir, start)
     bar = tqdm(total=config.updates, initial=start, disable=not (progress and primary),
                unit="update", dynamic_ncols=True, file=sys.stderr)
     bar.write(f"compiled the update in {compile_s:.1f} s; "
@@ -84,6 +100,8 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
             log.append(row)
             if (u + 1) % config.checkpoint_every == 0 or u + 1 == config.updates:
                 checkpoint.save(mngr, u + 1, runner)
+                if select_seeds and primary:
+                    _select(run_dir, u + 1, runner, config, env_params, select_seeds, bar)
             bar.set_postfix(sps=f"{row['env_steps_per_s']:.0f}",
                             ret=f"{row['episode_return']:.1f}",
                             succ=f"{row['episode_success']:.2f}",
