@@ -18,7 +18,7 @@ from flax import struct
 
 from jcbf.model import env, qp
 from jcbf.model import perception as perception_model
-from jcbf.rollout import metrics
+from jcbf.rollout import causes, metrics
 from jcbf.rollout.step import policy_step
 
 # A policy is a pytree callable (key, state[, sensed][, tables=]) -> cbf_params [N, 4], or
@@ -124,7 +124,9 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
 
 
 def trajectory_metrics(traj: Trajectory, params: env.EnvParams) -> dict[str, jax.Array]:
-    """DESIGN-2 metrics of one (untrimmed) trajectory; vmap for batches."""
+    """DESIGN-2 metrics of one (untrimmed) trajectory, with ``unconverged_rate``,
+    ``return`` and the failure-cause counts ``cause_<name>`` (:mod:`jcbf.rollout.causes`);
+    vmap for batches."""
     m = metrics.episode_metrics(
         traj.positions, traj.controls, traj.feasible, traj.reached, traj.goals,
         traj.obstacles, params.agent_radii, params.obstacle_radii, params.u_max,
@@ -135,6 +137,11 @@ def trajectory_metrics(traj: Trajectory, params: env.EnvParams) -> dict[str, jax
     m["unconverged_rate"] = jnp.sum(valid & (traj.status == qp.UNCONVERGED)) / jnp.maximum(
         jnp.sum(valid), 1)
     m["return"] = jnp.sum(traj.rewards)
+    # How many agents ended for each reason (jcbf.rollout.causes).
+    m.update(causes.cause_counts(causes.failure_causes(
+        traj.positions, traj.feasible, traj.reached, traj.obstacles, params.agent_radii,
+        params.obstacle_radii, params.sigma, params.agent_mask, params.obstacle_mask,
+        traj.length)))
     return m
 
 def episode_keys(seeds) -> jax.Array:
