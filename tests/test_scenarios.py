@@ -88,6 +88,7 @@ def test_registry_names():
     assert list(NAMED_SCENARIOS) == [
         "poc",
         "narrow_passage",
+        "ordering_passage",
         "cross",
         "singularity",
         "generalization",

@@ -43,20 +43,22 @@ EVAL_FILE = "eval.json"
 
 def write_evaluation(trajs, per_episode, env_params: env.EnvParams, seeds, out_dir: Path,
                      meta: dict | None = None, figures: int = 3,
-                     wall_s: float | None = None, html: bool = False) -> dict:
+                     wall_s: float | None = None, html: bool = False,
+                     record_keys: dict | None = None) -> dict:
     """Write a batch of episodes (Trajectory [S], metrics dict of [S]) into out_dir.
 
     eval.json (meta, seeds, wall_s, mean/std of every metric, per-episode metrics), one
     rollout file per episode (``episode_SSS.npz``), with `html` its viewer beside it
     (``episode_SSS.html``), and figures of the first `figures` episodes
-    (``episode_SSS.png``). Returns the eval.json content.
+    (``episode_SSS.png``); record_keys: DESIGN 4's optional keys added to every record
+    (e.g. ``controller``). Returns the eval.json content.
     """
     seeds = [int(s) for s in seeds]
     out_dir = Path(out_dir)
     per_episode = jax.device_get(per_episode)
     for e, seed in enumerate(seeds):
         traj = jax.tree.map(lambda x, e=e: x[e], trajs)
-        record = to_record(traj, env_params)
+        record = {**to_record(traj, env_params), **(record_keys or {})}
         records.save_rollout(out_dir / f"episode_{seed:03d}.npz", record)
         if html:
             write_viewer(record, out_dir / f"episode_{seed:03d}.html",

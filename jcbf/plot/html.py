@@ -43,6 +43,7 @@ from jcbf.plot.style import (
     START_COLOR,
     agent_colors,
 )
+from jcbf.rollout.records import controller_of
 
 TEMPLATE = "viewer.html"
 DATA_MARK = "__JCBF_DATA__"
@@ -67,7 +68,11 @@ def panel_data(record: Mapping[str, np.ndarray], label: str) -> dict:
     """One rollout record (checked) as the viewer's JSON-ready panel."""
     rec = record_arrays(record)
     positions = rec["positions"]
-    if not (np.all(np.isfinite(positions)) and np.all(np.isfinite(rec["cbf_params"]))):
+    controller = controller_of(record)
+    # Another method's rollout (e.g. ORCA) has no CBF parameters (NaN, DESIGN 4).
+    has_params = controller == "clf_cbf_qp"
+    if not (np.all(np.isfinite(positions))
+            and (not has_params or np.all(np.isfinite(rec["cbf_params"])))):
         raise InputError(f"rollout '{label}' has non-finite positions or parameters")
     t_plus_1, n, _ = positions.shape
     return {
@@ -76,7 +81,9 @@ def panel_data(record: Mapping[str, np.ndarray], label: str) -> dict:
         "num_agents": int(n),
         "dt": float(rec["dt"]),
         "positions": _rounded(positions),  # [T+1][N][2]
-        "params": _rounded(rec["cbf_params"]),  # [T][N][4], CBF_PARAM_NAMES order
+        "controller": controller,
+        # [T][N][4], CBF_PARAM_NAMES order; None for another method
+        "params": _rounded(rec["cbf_params"]) if has_params else None,
         "feasible": _flags(rec["feasible"]),  # N strings of T
         "reached": _flags(rec["reached"]),  # N strings of T+1
         "overlap": _flags(overlapping(rec)),  # N strings of T+1

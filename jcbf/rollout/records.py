@@ -39,15 +39,35 @@ ROLLOUT_KEYS: dict[str, tuple[int, str]] = {
 }
 
 
+# DESIGN 4's optional scalar string keys and the values they may take.
+CONTROLLERS = ("clf_cbf_qp", "orca")
+NEIGHBOUR_MODELS = ("velocity", "reciprocal")
+OPTIONAL_STRINGS: dict[str, tuple[str, ...]] = {"controller": CONTROLLERS,
+                                                "neighbour_model": NEIGHBOUR_MODELS}
+
+
+def controller_of(record: dict[str, np.ndarray]) -> str:
+    """The method that produced a record (DESIGN 4's ``controller``; ``clf_cbf_qp`` when
+    absent): only a ``clf_cbf_qp`` record has QPs to re-solve."""
+    return str(record["controller"]) if "controller" in record else "clf_cbf_qp"
+
+
 def validate_record(record: dict[str, np.ndarray]) -> None:
     """Raise InputError if `record` does not have exactly the DESIGN keys and shapes
-    (its optional output keys included)."""
+    (its optional output and string keys included)."""
     missing = sorted(set(ROLLOUT_KEYS) - set(record))
-    extra = sorted(set(record) - set(ROLLOUT_KEYS) - set(RECORD_OUTPUTS))
+    extra = sorted(set(record) - set(ROLLOUT_KEYS) - set(RECORD_OUTPUTS)
+                   - set(OPTIONAL_STRINGS))
     if missing:
         raise InputError(f"rollout record is missing keys {missing}")
     if extra:
         raise InputError(f"rollout record has unknown keys {extra}")
+    for key, allowed in OPTIONAL_STRINGS.items():
+        if key in record:
+            value = np.asarray(record[key])
+            if value.ndim != 0 or value.dtype.kind != "U" or str(value) not in allowed:
+                raise InputError(f"rollout key '{key}' must be one of {allowed} (a scalar "
+                                 f"string), got {value!r}")
     for key, (rank, kind) in ROLLOUT_KEYS.items():
         arr = np.asarray(record[key])
         if arr.ndim != rank:

@@ -93,6 +93,34 @@ def narrow_passage() -> Scenario:
     )
 
 
+# The ordering passage's funnel arms: disks stepping back from the gap's disks at
+# (+-0.7, 0) by (0.8, 0.7) m, on both sides of the wall and both ends of the gap.
+_FUNNEL_STEPS = 3
+_FUNNEL_RUN, _FUNNEL_RISE = 0.8, 0.7
+
+
+def ordering_passage() -> Scenario:
+    """narrow_passage's swap through a funnel instead of a flat wall: only ordering is
+    hard."""
+    arms = [[sx * (0.7 + _FUNNEL_RUN * k), sy * _FUNNEL_RISE * k]
+            for k in range(1, _FUNNEL_STEPS + 1) for sx in (1, -1) for sy in (1, -1)]
+    return _named(
+        "ordering_passage",
+        starts=[[-1.0, 2.0], [1.0, 2.0], [-1.0, -2.0], [1.0, -2.0]],
+        goals=[[1.0, -2.0], [-1.0, -2.0], [1.0, 2.0], [-1.0, 2.0]],
+        obstacles=[[0.7, 0.0], [-0.7, 0.0], *arms],
+        perturb=0.1,
+        description="""
+            Ordering passage: narrow_passage's two pairs swap sides through the same 0.4 m
+            gap at the origin, but the wall is a funnel on each side: from the gap's disks
+            at x = +-0.7, arms of 3 disks step back by 0.8 m in x and 0.7 m in y, so every
+            contact point with the wall slides towards the gap (a lone agent reaches its
+            goal from every start of its approach: docs/basins) and the only difficulty
+            left is who goes first. Starts and goals jitter by up to 0.1 m per axis.
+        """,
+    )
+
+
 def cross() -> Scenario:
     """4 agents from N, E, S, W to the opposite side; all paths meet at the origin."""
     return _named(
@@ -210,6 +238,7 @@ def generalization() -> Scenario:
 NAMED_SCENARIOS: dict[str, Callable[[], Scenario]] = {
     "poc": poc,
     "narrow_passage": narrow_passage,
+    "ordering_passage": ordering_passage,
     "cross": cross,
     "singularity": singularity,
     "generalization": generalization,

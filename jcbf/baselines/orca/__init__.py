@@ -1,0 +1,191 @@
+"""ORCA on jcbf's layouts: the classic reciprocal collision-avoidance baseline (van den
+Berg, Guy, Lin and Manocha, "Reciprocal n-body collision avoidance", ISRR 2009), through
+RVO2's Python bindings ``pyrvo`` (optional: ``pip install -e '.[baselines]'``).
+
+An episode of seed s starts from the layout jcbf's own episode of seed s starts from
+(:func:`jcbf.model.env.reset` on the same reset key as :func:`jcbf.rollout.scan.rollout`)
+and is scored by jcbf's metrics and failure causes against the *true* disks:
+
+* each obstacle disk is an RVO2 polygon circumscribed about it (``polygon_sides``
+  sides), so ORCA avoids a superset of every disk;
+* agents have their true radii and a maximum speed of u_max (the disk inscribed in jcbf's
+  per-axis box, so every ORCA velocity is a velocity jcbf's agents could apply);
+* the preferred velocity points at the goal at u_max (slowing to land on it), plus a
+  uniformly random perturbation of up to ``noise`` m/s, as RVO2's own examples add
+  against symmetric deadlock;
+* an agent within goal_tol of its goal has reached it and stands still from then on (max
+  speed 0), as jcbf's agents do (DESIGN 1).
+
+Trajectories are :class:`jcbf.rollout.scan.Trajectory` objects (CBF parameters NaN) and
+their records carry ``controller = "orca"`` (DESIGN 4), so metrics, failure causes, plots
+and the HTML viewer apply unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import math
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jcbf.common.errors import InputError
+from jcbf.common.validate import check_int, check_number
+from jcbf.model import env, qp
+from jcbf.rollout.scan import Trajectory, trajectory_metrics
+
+CONTROLLER = "orca"
+INSTALL_HINT = "ORCA needs the optional extra pyrvo: pip install -e '.[baselines]'"
+
+
+@dataclasses.dataclass(frozen=True)
+class ORCAConfig:
+    """ORCA's own parameters (RVO2's names in parentheses).
+
+    time_horizon (timeHorizon), obstacle_time_horizon (timeHorizonObst): s over which
+    velocities are guaranteed collision-free against agents and obstacles;
+    neighbour_dist (neighborDist, m) and max_neighbours (maxNeighbors): who is
+    considered; noise: m/s of random perturbation of the preferred velocity;
+    polygon_sides: sides of each obstacle's circumscribed polygon.
+    """
+
+    time_horizon: float = 0.5
+    obstacle_time_horizon: float = 0.5
+    neighbour_dist: float = 2.0
+    max_neighbours: int = 10
+    noise: float = 1e-2
+    polygon_sides: int = 16
+
+    def __post_init__(self):
+        for name in ("time_horizon", "obstacle_time_horizon", "neighbour_dist"):
+            check_number(name, getattr(self, name), 0.0, inclusive=False)
+        check_number("noise", self.noise, 0.0)
+        check_int("max_neighbours", self.max_neighbours, 1)
+        check_int("polygon_sides", self.polygon_sides, 3)
+
+
+def available() -> bool:
+    """Whether pyrvo is installed."""
+    return importlib.util.find_spec("pyrvo") is not None
+
+
+def _pyrvo():
+    try:
+        return importlib.import_module("pyrvo")
+    except ImportError:
+        raise InputError(INSTALL_HINT) from None
+
+
+def circumscribed_polygon(centre, radius: float, sides: int) -> list[tuple[float, float]]:
+    """Vertices, counterclockwise (RVO2's convention for an obstacle), of the regular
+    polygon whose inscribed circle is the disk (centre, radius)."""
+    outer = radius / math.cos(math.pi / sides)
+    return [(float(centre[0] + outer * math.cos(2 * math.pi * (k + 0.5) / sides)),
+             float(centre[1] + outer * math.sin(2 * math.pi * (k + 0.5) / sides)))
+            for k in range(sides)]
+
+
+def initial_state(params: env.EnvParams, seed: int) -> env.EnvState:
+    """The layout of jcbf's episode `seed` (rollout's reset key, split from PRNGKey(seed))."""
+    key_reset, _ = jax.random.split(jax.random.PRNGKey(int(seed)))
+    return jax.device_get(env.reset(key_reset, params))
+
+
+def orca_episode(params: env.EnvParams, seed: int, config: ORCAConfig = ORCAConfig(),
+                 num_steps: int | None = None) -> Trajectory:
+    """One ORCA episode of `seed`, untrimmed (frozen after the end) like jcbf's
+    rollouts: a Trajectory of numpy arrays with leading time axes of num_steps (default
+    the episode cap) steps."""
+    pyrvo = _pyrvo()
+    state = initial_state(params, seed)
+    num_steps = int(params.max_steps) if num_steps is None else int(num_steps)
+    mask = np.asarray(params.agent_mask)
+    real = np.flatnonzero(mask)
+    dt, u_max, goal_tol = float(params.dt), float(params.u_max), float(params.goal_tol)
+    positions = np.asarray(state.positions, np.float64)
+    goals = np.asarray(state.goals, np.float64)
+    radii = np.asarray(params.agent_radii, np.float64)
+    sim = pyrvo.RVOSimulator(dt, config.neighbour_dist, config.max_neighbours,
+                             config.time_horizon, config.obstacle_time_horizon, 0.15, u_max)
+    ids = [sim.add_agent(tuple(positions[i]), config.neighbour_dist, config.max_neighbours,
+                         config.time_horizon, config.obstacle_time_horizon,
+                         float(radii[i]), u_max) for i in real]
+    obstacle_mask = np.asarray(params.obstacle_mask)
+    for centre, radius in zip(np.asarray(state.obstacles)[obstacle_mask],
+                              np.asarray(params.obstacle_radii)[obstacle_mask], strict=True):
+        sim.add_obstacle(circumscribed_polygon(centre, float(radius), config.polygon_sides))
+    sim.process_obstacles()
+    rng = np.random.default_rng([int(seed), 0x0bca])
+
+    n = positions.shape[0]
+    pos = np.repeat(positions[None], num_steps + 1, axis=0)
+    controls = np.zeros((num_steps, n, 2))
+    reached = np.zeros((num_steps + 1, n), bool)
+    reached[0] = np.asarray(state.reached)
+    rewards = np.zeros((num_steps, n))
+    frozen = np.zeros(n, bool)
+    length = num_steps
+    for t in range(num_steps):
+        now = pos[t]
+        for k, i in zip(ids, real, strict=True):
+            if reached[t, i]:
+                if not frozen[i]:
+                    sim.set_agent_max_speed(k, 0.0)
+                    sim.set_agent_velocity(k, (0.0, 0.0))
+                    frozen[i] = True
+                sim.set_agent_pref_velocity(k, (0.0, 0.0))
+                continue
+            to_goal = goals[i] - now[i]
+            dist = float(np.linalg.norm(to_goal))
+            speed = min(u_max, dist / dt)
+            angle, size = rng.uniform(0.0, 2 * math.pi), rng.uniform(0.0, config.noise)
+            pref = to_goal / max(dist, 1e-9) * speed + size * np.array([math.cos(angle),
+                                                                        math.sin(angle)])
+            sim.set_agent_pref_velocity(k, (float(pref[0]), float(pref[1])))
+        sim.do_step()
+        nxt = now.copy()
+        for k, i in zip(ids, real, strict=True):
+            nxt[i] = sim.get_agent_position(k).to_tuple()
+        u = (nxt - now) / dt
+        u[reached[t]] = 0.0
+        nxt[reached[t]] = now[reached[t]]
+        controls[t] = u
+        # jcbf's navigation reward (DESIGN 1), without infeasibility: no QP is solved.
+        to_goal = goals - now
+        direction = to_goal / np.maximum(np.linalg.norm(to_goal, axis=-1), 1e-9)[:, None]
+        rewards[t] = np.where(reached[t] | ~mask, 0.0, np.sum(direction * u, axis=-1))
+        pos[t + 1] = nxt
+        reached[t + 1] = reached[t] | (np.linalg.norm(nxt - goals, axis=-1) <= goal_tol) \
+            | ~mask
+        if np.all(reached[t + 1]):
+            length = t + 1
+            break
+    pos[length + 1:] = pos[length]  # frozen after the end, as jcbf's rollouts
+    reached[length + 1:] = reached[length]
+    return Trajectory(
+        positions=pos.astype(np.float32), controls=controls.astype(np.float32),
+        cbf_params=np.full((num_steps, n, 4), np.nan, np.float32),
+        status=np.full((num_steps, n), qp.SOLVED, np.int32), reached=reached,
+        rewards=rewards.astype(np.float32), goals=goals.astype(np.float32),
+        starts=np.asarray(state.starts, np.float32),
+        obstacles=np.asarray(state.obstacles, np.float32),
+        length=np.asarray(length, np.int32), outputs={},
+        truncated=np.zeros((num_steps, n), bool), uncertified=np.zeros((num_steps, n), bool))
+
+
+# One episode at a time (lax.map): memory of one episode's metrics, at any team size.
+_batch_metrics = jax.jit(lambda trajs, params: jax.lax.map(
+    lambda traj: trajectory_metrics(traj, params), trajs))
+
+
+def orca_episodes(params: env.EnvParams, seeds: Sequence[int],
+                  config: ORCAConfig = ORCAConfig(), num_steps: int | None = None):
+    """ORCA on every seed -> (Trajectory [S] of numpy arrays, metrics dict of [S]): the
+    same metrics and failure causes as every jcbf method."""
+    trajs = [orca_episode(params, s, config, num_steps) for s in seeds]
+    stacked = jax.tree.map(lambda *x: np.stack(x), *trajs)
+    metrics = jax.device_get(_batch_metrics(jax.tree.map(jnp.asarray, stacked), params))
+    return stacked, {k: np.asarray(v) for k, v in metrics.items()}

@@ -1,0 +1,7 @@
+"""`python -m jcbf.baselines.orca` (see :mod:`jcbf.cli.orca`)."""
+
+import sys
+
+from jcbf.cli.orca import main
+
+sys.exit(main())

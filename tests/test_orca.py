@@ -1,0 +1,105 @@
+"""The ORCA baseline (jcbf.baselines.orca): its obstacle polygons, its episodes on jcbf's
+layouts, its records and its command line, with and without pyrvo."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+from conftest import make_scenario
+
+from jcbf.baselines import orca
+from jcbf.cli import orca as orca_cli
+from jcbf.common.errors import InputError
+from jcbf.model import env
+from jcbf.policies import FixedCBF
+from jcbf.rollout.records import controller_of, load_rollout
+from jcbf.rollout.scan import rollout
+from jcbf.scenarios import write_scenario_file
+
+SWAP = make_scenario([[-1.5, 0.02], [1.5, -0.02]], [[1.5, 0.02], [-1.5, -0.02]],
+                     [[0.0, 1.2]], max_steps=200, perturb=0.05)
+
+
+def test_circumscribed_polygon_contains_the_disk():
+    centre, radius, sides = (0.3, -1.0), 0.5, 12
+    poly = np.asarray(orca.circumscribed_polygon(centre, radius, sides))
+    assert poly.shape == (sides, 2)
+    np.testing.assert_allclose(np.linalg.norm(poly - centre, axis=1),
+                               radius / math.cos(math.pi / sides))
+    # Every edge is tangent to the disk: its midpoint is at distance r.
+    mids = (poly + np.roll(poly, -1, axis=0)) / 2
+    np.testing.assert_allclose(np.linalg.norm(mids - centre, axis=1), radius)
+    # Counterclockwise (RVO2's obstacle convention): positive signed area.
+    x, y = poly[:, 0], poly[:, 1]
+    assert 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0
+
+
+def test_config_names_the_field():
+    with pytest.raises(InputError, match="time_horizon"):
+        orca.ORCAConfig(time_horizon=0.0)
+    with pytest.raises(InputError, match="polygon_sides"):
+        orca.ORCAConfig(polygon_sides=2)
+
+
+def test_episode_starts_from_jcbfs_layout_and_respects_the_model():
+    pytest.importorskip("pyrvo")
+    params = env.make_env_params(SWAP)
+    traj = orca.orca_episode(params, seed=3)
+    # The same layout as jcbf's own episode of seed 3.
+    jcbf = jax.device_get(rollout(jax.random.PRNGKey(3), params, FixedCBF(np.ones(4)), 2))
+    np.testing.assert_allclose(traj.positions[0], jcbf.positions[0], atol=1e-6)
+    np.testing.assert_allclose(traj.goals, jcbf.goals, atol=1e-6)
+    t = int(traj.length)
+    speed = np.linalg.norm(traj.controls[:t], axis=-1)
+    assert np.all(speed <= float(params.u_max) + 1e-4)
+    # Reached agents stand still from then on; the swap gets both home, never touching.
+    assert traj.reached[t].all() and t < SWAP.max_steps
+    for i in range(2):
+        first = int(np.argmax(traj.reached[:, i]))
+        np.testing.assert_array_equal(traj.positions[first:, i] - traj.positions[first, i], 0.0)
+    gap = np.linalg.norm(traj.positions[: t + 1, 0] - traj.positions[: t + 1, 1], axis=-1)
+    assert gap.min() >= 0.3 - 1e-3
+    assert np.all(np.isnan(traj.cbf_params))
+
+
+def test_cli_writes_records_and_eval(tmp_path, capsys):
+    pytest.importorskip("pyrvo")
+    scenario_file = tmp_path / "swap.json"
+    write_scenario_file(SWAP, scenario_file)
+    out = tmp_path / "orca"
+    code = orca_cli.main(["--scenario-file", str(scenario_file), "--episodes", "2",
+                          "--first-seed", "4", "--figures", "1", "--html", "--out", str(out)])
+    assert code == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert printed["controller"] == "orca" and printed["episode_success"] == 1.0
+    result = json.loads((out / "eval.json").read_text())
+    assert result["seeds"] == [4, 5] and result["orca"]["time_horizon"] == 0.5
+    assert result["metrics"]["cause_reached"]["mean"] == 2.0
+    record = load_rollout(out / "episode_004.npz")
+    assert controller_of(record) == "orca"
+    assert (out / "episode_004.html").exists() and (out / "episode_004.png").exists()
+
+
+def test_cli_without_pyrvo_says_how_to_install(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(orca, "available", lambda: False)
+    code = orca_cli.main(["--scenario", "poc", "--out", str(tmp_path / "x")])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "pip install -e '.[baselines]'" in err
+    assert len(err.splitlines()) == 1
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--time-horizon", "0"], "--time-horizon"),
+    (["--noise", "-1"], "--noise"),
+    (["--episodes", "0"], "--episodes"),
+])
+def test_cli_rejects_bad_input(argv, message, tmp_path, capsys):
+    code = orca_cli.main(["--scenario", "poc", "--out", str(tmp_path / "x"), *argv])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and len(err.splitlines()) == 1
