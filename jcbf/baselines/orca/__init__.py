@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -189,3 +189,38 @@ def orca_episodes(params: env.EnvParams, seeds: Sequence[int],
     stacked = jax.tree.map(lambda *x: np.stack(x), *trajs)
     metrics = jax.device_get(_batch_metrics(jax.tree.map(jnp.asarray, stacked), params))
     return stacked, {k: np.asarray(v) for k, v in metrics.items()}
+
+
+# ORCA's search grid (the fixed CBF's grid search, for ORCA's own parameters): the time
+# horizon over agents (= over obstacles) and the perturbation; the neighbour distance is
+# the CBF's sensing radius, so both methods see the same neighbours.
+SEARCH_TIME_HORIZONS = (0.25, 0.5, 1.0, 2.0)
+SEARCH_NOISES = (1e-4, 1e-2)
+# A combination is collision-free when no search episode overlaps deeper than this (m),
+# jcbf.sweep's collision-free ranking.
+COLLISION_TOLERANCE = 1e-3
+
+
+def search_grid(sigma: float = 2.0) -> list[ORCAConfig]:
+    return [ORCAConfig(time_horizon=h, obstacle_time_horizon=h, neighbour_dist=sigma,
+                       noise=e) for h in SEARCH_TIME_HORIZONS for e in SEARCH_NOISES]
+
+
+def rank(results: Sequence[Mapping[str, np.ndarray]]) -> int:
+    """The best of a search (per combination, metric -> [S] over the search seeds), as
+    jcbf.sweep ranks the fixed CBFs: collision-free combinations first (no episode
+    deeper than COLLISION_TOLERANCE), then the highest mean episode success, then SPL,
+    then the earlier combination."""
+    keys = [(bool(np.min(m["min_clearance"]) >= -COLLISION_TOLERANCE),
+             float(np.mean(m["episode_success"])), float(np.mean(m["spl"])), -k)
+            for k, m in enumerate(results)]
+    return max(range(len(keys)), key=lambda k: keys[k])
+
+
+def search(params: env.EnvParams, seeds: Sequence[int],
+           grid: Sequence[ORCAConfig] | None = None):
+    """Every combination of `grid` (default :func:`search_grid`) on the search `seeds`:
+    (the best config by :func:`rank`, per-combination metrics [S])."""
+    grid = list(search_grid(float(params.sigma)) if grid is None else grid)
+    results = [orca_episodes(params, seeds, config)[1] for config in grid]
+    return grid[rank(results)], results
