@@ -103,3 +103,21 @@ def test_cli_rejects_bad_input(argv, message, tmp_path, capsys):
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and message in err and len(err.splitlines()) == 1
+
+
+def test_search_ranks_collision_free_first_then_success_then_spl():
+    def result(success, spl, clearance):
+        return {"episode_success": np.array(success), "spl": np.array(spl),
+                "min_clearance": np.array(clearance)}
+
+    results = [result([1.0, 1.0], [0.9, 0.9], [0.01, -0.05]),  # best success, collides
+               result([0.5, 0.5], [0.7, 0.7], [0.01, 0.02]),
+               result([0.5, 0.5], [0.8, 0.8], [0.0, -0.0005]),  # within the tolerance
+               result([0.0, 0.5], [0.9, 0.9], [0.1, 0.1])]
+    assert orca.rank(results) == 2
+    # Nothing collision-free: the success ranking among all.
+    assert orca.rank([result([0.2], [0.1], [-1.0]), result([0.4], [0.1], [-1.0])]) == 1
+    grid = orca.search_grid(2.0)
+    assert len(grid) == len(orca.SEARCH_TIME_HORIZONS) * len(orca.SEARCH_NOISES)
+    assert all(c.neighbour_dist == 2.0 and c.time_horizon == c.obstacle_time_horizon
+               for c in grid)
