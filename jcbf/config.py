@@ -214,8 +214,15 @@ class PolicyConfig:
     # paper's), "mean" (over the real neighbours; density invariant) or "attention"
     # (softmax-weighted over the real neighbours; see jcbf.policies.gnn).
     aggregation: str = "sum"
+    # Exploration (issue 24): False, one learned log-std per CBF parameter for every agent
+    # (the default); True, plus a bounded per-agent offset computed from the actor's
+    # features, so that the policy can explore more where it is unsure.
+    state_dependent_std: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.state_dependent_std, bool):
+            raise InputError.for_field("state_dependent_std",
+                                       f"must be a bool, got {self.state_dependent_std!r}")
         if self.aggregation not in AGGREGATIONS:
             raise InputError.for_field(
                 "aggregation", f"must be one of {AGGREGATIONS}, got {self.aggregation!r}")

@@ -223,3 +223,27 @@ def test_resume_with_lever_state_is_bit_identical(tmp_path):
     assert set(resumed.algo_state) == {"noise", *value_norm.KEYS}
     for a, b in zip(jax.tree.leaves(straight), jax.tree.leaves(resumed), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_state_dependent_std_starts_at_the_base_and_stays_bounded():
+    from jcbf.policies.gnn import STD_OFFSET_BOUND
+
+    config = dataclasses.replace(POLICY_CONFIG, state_dependent_std=True)
+    params = policies.init(jax.random.PRNGKey(0), ENV_PARAMS, config)
+    assert "actor_log_std" in params["params"]
+    state = env.reset(jax.random.PRNGKey(1), ENV_PARAMS)
+    out = policies.apply(params, state, ENV_PARAMS, config)
+    np.testing.assert_allclose(out.log_std, config.init_log_std)
+    # A random offset layer: per-agent stds that differ, within the bound of the base.
+    leaves, tree = jax.tree.flatten(params["params"]["actor_log_std"])
+    keys = jax.random.split(jax.random.PRNGKey(2), len(leaves))
+    big = jax.tree.unflatten(tree, [3.0 * jax.random.normal(k, x.shape)
+                                    for k, x in zip(keys, leaves, strict=True)])
+    moved = {"params": {**params["params"], "actor_log_std": big}}
+    out = policies.apply(moved, state, ENV_PARAMS, config)
+    offset = np.asarray(out.log_std) - config.init_log_std
+    assert np.all(np.abs(offset) < STD_OFFSET_BOUND + 1e-6)
+    assert np.ptp(offset) > 1e-3
+    # The default network has no such parameters: its runs and checkpoints are unchanged.
+    assert "actor_log_std" not in policies.init(jax.random.PRNGKey(0), ENV_PARAMS,
+                                                POLICY_CONFIG)["params"]

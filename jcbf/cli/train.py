@@ -16,7 +16,7 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--gamma G] [--ent-coef C] [--completion-bonus B] [--unfinished-cost C] \
         [--value-clip on|off] [--value-norm on|off] [--critic-max-grad-norm G] \
         [--critic-learning-rate LR] [--target-kl KL] [--lr-decay-updates U] \
-        [--noise-hold K] \
+        [--noise-hold K] [--state-std] \
         [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
 writes the run folder of :mod:`jcbf.runs`. ``--resume`` continues from the
@@ -139,6 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="KL guard: stop an update's minibatches past 1.5 x this")
     levers.add_argument("--lr-decay-updates", type=int,
                         help="decay the learning rate linearly to 0 over this many updates")
+    levers.add_argument("--state-std", action="store_true", default=None,
+                        help="state-dependent exploration std (a per-agent offset)")
     levers.add_argument("--noise-hold", type=int,
                         help="hold each exploration draw for this many steps (default 1)")
     add_qp_rows_arguments(parser)
@@ -210,6 +212,8 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
         policy_config = dataclasses.replace(policy_config, ego_features=False)
     if args.aggregation is not None:
         policy_config = dataclasses.replace(policy_config, aggregation=args.aggregation)
+    if args.state_std:
+        policy_config = dataclasses.replace(policy_config, state_dependent_std=True)
     # The configs validate their fields; cli_main names the flag of a field at fault.
     algo = base.algo if args.algo is None else args.algo
     apg_kw = {}

@@ -37,7 +37,9 @@ value loss cannot disturb the policy features). Actor: the mean [N, 4] of a diag
 Gaussian over the pre-squash variable z (last layer initialised at 1% of the LeCun-normal
 scale, so the initial mean is ~0, i.e. zeta = 1, eta = 1.5; see
 :mod:`jcbf.policies.distribution`) and a state-independent learned log_std [4] (the
-top-level ``params["log_std"]``), initialised to ``init_log_std``.
+top-level ``params["log_std"]``), initialised to ``init_log_std``; with
+``state_dependent_std`` (issue 24) plus a per-agent offset from the actor's features
+(``actor_log_std``, zero at initialisation, bounded by +-STD_OFFSET_BOUND).
 Critics (training only; the actor is all that runs on a robot): the critic trunk gives
 every agent a value of *its own* return from its own local view, ``value [N]`` (the
 ``individual`` objective); pooled over the real agents, the same embeddings give
@@ -63,6 +65,8 @@ from jcbf.model.graph import Edges
 from jcbf.policies.features import LocalGraph, local_graph
 
 NUM_CBF_PARAMS = len(CBF_PARAM_NAMES)
+# The state-dependent log-std offset lies in (-STD_OFFSET_BOUND, STD_OFFSET_BOUND).
+STD_OFFSET_BOUND = 2.0
 
 _hidden_init = nn.initializers.lecun_normal()
 # The actor head: 1% of LeCun scale, so the initial mean of z is ~0 (theta ~ (1, 1, 1.5, 1.5)).
@@ -169,6 +173,12 @@ class ActorCritic(nn.Module):
                         name="actor_mean")(h_actor)
         log_std = self.param("log_std", nn.initializers.constant(self.config.init_log_std),
                              (NUM_CBF_PARAMS,))
+        if self.config.state_dependent_std:
+            # A per-agent offset from the actor's features (zero at initialisation), bounded
+            # so that the std stays within a factor e^2 of the learned base.
+            offset = nn.Dense(NUM_CBF_PARAMS, kernel_init=nn.initializers.zeros,
+                              name="actor_log_std")(h_actor)
+            log_std = log_std + STD_OFFSET_BOUND * jnp.tanh(offset / STD_OFFSET_BOUND)
         h_critic = GNNTrunk(self.config, name="critic")(g)
         value = nn.Dense(1, kernel_init=_hidden_init,
                          name="critic_value")(h_critic)[:, 0]

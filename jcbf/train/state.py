@@ -34,7 +34,7 @@ class RunnerState:
 
 # Top-level parameter groups of jcbf.policies.gnn.ActorCritic that make up the actor; the
 # rest (trunk, per-agent and team value heads) is the critic.
-ACTOR_KEYS = ("actor", "actor_mean", "log_std")
+ACTOR_KEYS = ("actor", "actor_mean", "log_std", "actor_log_std")
 # Entries of RunnerState.algo_state with a leading environment axis.
 PER_ENV_ALGO_STATE = ("noise",)
 
