@@ -27,6 +27,7 @@ Writes in OUT: check.json / check.md, or ablation.json / ablation.md and
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 from pathlib import Path
 from typing import Any
@@ -140,6 +141,9 @@ VARIANTS = {
     "critic": ("running return normalisation, no value clip, the critic's own clip",
                _ppo(value_norm=True, clip_value=False, critic_max_grad_norm=0.5)),
     "hold10": ("exploration noise held for 10 steps (0.5 s)", _ppo(noise_hold=10)),
+    "std_low": ("initial exploration std exp(-1.5) = 0.22 in z, not exp(-0.5) = 0.61",
+                lambda c: dataclasses.replace(c, policy=dataclasses.replace(
+                    c.policy, init_log_std=-1.5))),
     "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0 at the end",
               lambda c: _ppo(target_kl=0.02, lr_decay_updates=c.updates)(c)),
 }
@@ -195,14 +199,8 @@ def run_ablation(args, quick: bool) -> int:
                                             QUICK["ppo"] if quick else None))
                 run_dir = out / "runs" / scenario_name / name / f"seed{seed}"
                 policy = train_or_load(config, scenario, run_dir)
-                curve = ex.learned.learning_curve(policy, scenario, search, max_steps)
-                best = best_point(curve)
-                tested = {}
-                for which, step in (("best", best["update"]), ("last", curve[-1]["update"])):
-                    loaded = ex.learned.checkpoint_policy(policy, step)
-                    ev = ex.evaluate_online(loaded, scenario, test, max_steps)
-                    tested[which] = {"update": step, **{m: float(np.mean(ev.metrics[m]))
-                                                        for m in TABLE_METRICS}}
+                curve, best, tested = _evaluate_run(policy, scenario, search, test,
+                                                    max_steps)
                 seeds_out.append({"train_seed": seed, "run": str(run_dir),
                                   "train_config": ex.jsonable(policy.describe()),
                                   "curve": curve, "best_on_search": best,
@@ -224,6 +222,32 @@ def run_ablation(args, quick: bool) -> int:
     write_text(out / "ablation.md", "\n".join(lines) + "\n")
     print(f"wrote {out / 'ablation.json'} and {out / 'ablation.md'}")
     return 0
+
+
+EVAL_CACHE = "stability_eval.json"
+
+
+def _evaluate_run(policy, scenario, search, test, max_steps):
+    """(learning curve on the search seeds, best point, best/last test means) of a
+    finished run, cached in the run folder (keyed by the seeds and the episode cap)."""
+    key = {"search": list(search), "test": list(test), "max_steps": max_steps,
+           "step": policy.step}
+    cache = policy.run_dir / EVAL_CACHE
+    if cache.exists():
+        saved = json.loads(cache.read_text())
+        if saved.get("key") == key:
+            return saved["curve"], saved["best"], saved["tested"]
+    curve = ex.learned.learning_curve(policy, scenario, search, max_steps)
+    best = best_point(curve)
+    tested = {}
+    for which, step in (("best", best["update"]), ("last", curve[-1]["update"])):
+        loaded = ex.learned.checkpoint_policy(policy, step)
+        ev = ex.evaluate_online(loaded, scenario, test, max_steps)
+        tested[which] = {"update": step, **{m: float(np.mean(ev.metrics[m]))
+                                            for m in TABLE_METRICS}}
+    write_json(cache, ex.jsonable({"key": key, "curve": curve, "best": best,
+                                   "tested": tested}))
+    return curve, best, tested
 
 
 TABLE_HEADER = ["variant", "best: episode success", "best: deep coll.", "last: episode success",
