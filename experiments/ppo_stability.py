@@ -87,6 +87,26 @@ def verdict(points: list[dict[str, Any]], mode: str) -> dict[str, Any]:
     }
 
 
+def plot_check(points: list[dict[str, Any]], gamma: float, path: Path) -> Path:
+    """The decisive check: per checkpoint, the discounted team return PPO maximises and
+    episode success, mean action and sampled actions."""
+    fig = new_figure((8.0, 3.0))
+    left, right = fig.subplots(1, 2)
+    updates = [p["update"] for p in points]
+    for mode, style in (("mean", "-o"), ("sampled", "--s")):
+        left.plot(updates, [p[mode]["discounted_return"] for p in points], style, ms=3,
+                  label=f"{mode} action")
+        right.plot(updates, [p[mode]["episode_success"] for p in points], style, ms=3,
+                   label=f"{mode} action")
+    left.set_title(f"discounted team return (gamma = {gamma})", fontsize=9)
+    right.set_title("episode success", fontsize=9)
+    for ax in (left, right):
+        ax.set_xlabel("update")
+        ax.legend(fontsize=7)
+    right.set_ylim(-0.02, 1.02)
+    return save_png(fig, path)
+
+
 def run_check(args, quick: bool) -> int:
     scenario = get_scenario(args.scenario)
     updates = QUICK["updates"] if quick else args.updates
@@ -108,6 +128,7 @@ def run_check(args, quick: bool) -> int:
               "verdict": [verdict(points, "mean"), verdict(points, "sampled")]}
     write_json(out / "check.json", ex.jsonable(result))
     write_text(out / "check.md", check_table(points, gamma))
+    plot_check(points, gamma, out / "check.png")
     shutil.copyfile(run_dir / METRICS_FILE, out / f"check_{args.scenario}_metrics.csv")
     for v in result["verdict"]:
         log(f"{v['mode']}: peak at {v['peak_update']} (episode success "
