@@ -165,6 +165,10 @@ VARIANTS = {
     "std_low": ("initial exploration std exp(-1.5) = 0.22 in z, not exp(-0.5) = 0.61",
                 lambda c: dataclasses.replace(c, policy=dataclasses.replace(
                     c.policy, init_log_std=-1.5))),
+    "prio": ("tie-breaking priorities drawn at reset, prio_j - prio_i on every edge",
+             lambda c: dataclasses.replace(
+                 c, policy=dataclasses.replace(c.policy, priority_input=True),
+                 controller=dataclasses.replace(c.controller, draw_priorities=True))),
     "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0 at the end",
               lambda c: _ppo(target_kl=0.02, lr_decay_updates=c.updates)(c)),
 }

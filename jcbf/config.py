@@ -98,6 +98,10 @@ class ControllerConfig:
     # from every agent's reward on every step it starts away from its goal.
     completion_bonus: float = 0.0
     unfinished_cost: float = 0.0
+    # Tie-breaking (issue 24): every robot draws a priority in [0, 1) at reset and
+    # broadcasts it with its state, as the paper's communication model allows; a policy
+    # with PolicyConfig.priority_input sees prio_j - prio_i on each neighbour's edge.
+    draw_priorities: bool = False
     # "velocity" (DESIGN 1, the paper): agent i predicts that neighbour j keeps its last
     # velocity v_j and takes the whole barrier decrease, 2 (p_i - p_j)^T (u_i - v_j) >=
     # -zeta_a h^eta_a. "reciprocal": no prediction, each agent of a pair takes half,
@@ -137,6 +141,9 @@ class ControllerConfig:
                 f"must be one of {NEIGHBOUR_MODELS}, got {self.neighbour_model!r}")
         for name in ("collision_penalty", "completion_bonus", "unfinished_cost"):
             _check_number(name, getattr(self, name), 0.0)
+        if not isinstance(self.draw_priorities, bool):
+            raise InputError.for_field("draw_priorities",
+                                       f"must be a bool, got {self.draw_priorities!r}")
 
 
 DROP_FALLBACKS = ("zero_velocity", "reciprocal")
@@ -218,11 +225,15 @@ class PolicyConfig:
     # (the default); True, plus a bounded per-agent offset computed from the actor's
     # features, so that the policy can explore more where it is unsure.
     state_dependent_std: bool = False
+    # Tie-breaking (issue 24): each agent edge j -> i also carries prio_j - prio_i, the
+    # priorities robots draw at reset (ControllerConfig.draw_priorities).
+    priority_input: bool = False
 
     def __post_init__(self):
-        if not isinstance(self.state_dependent_std, bool):
-            raise InputError.for_field("state_dependent_std",
-                                       f"must be a bool, got {self.state_dependent_std!r}")
+        for name in ("state_dependent_std", "priority_input"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError.for_field(name, f"must be a bool, got "
+                                           f"{getattr(self, name)!r}")
         if self.aggregation not in AGGREGATIONS:
             raise InputError.for_field(
                 "aggregation", f"must be one of {AGGREGATIONS}, got {self.aggregation!r}")
@@ -245,7 +256,8 @@ class PolicyConfig:
     def feature_sizes(self) -> tuple[int, int, int]:
         """(agent-edge, obstacle-edge, ego) feature sizes of this variant."""
         v = 0 if self.ego_features else 1
-        return AGENT_EDGE_FEATURES[v], OBSTACLE_EDGE_FEATURES[v], EGO_FEATURES[v]
+        return (AGENT_EDGE_FEATURES[v] + int(self.priority_input), OBSTACLE_EDGE_FEATURES[v],
+                EGO_FEATURES[v])
 
 
 def refuse_second_cap(policy: PolicyConfig, prefix: str = "", rows: int | None = None
@@ -434,6 +446,10 @@ class TrainConfig:
         check_int("eval_episodes", self.eval_episodes, 0)
         check_int("select_episodes", self.select_episodes, 0)
         check_single_cap(self.controller, self.policy)
+        if self.policy.priority_input and not self.controller.draw_priorities:
+            raise InputError.for_field(
+                "policy.priority_input", "needs controller.draw_priorities = True (the "
+                "robots must draw the priorities the policy reads)")
 
     @property
     def objective(self) -> str:

@@ -16,7 +16,7 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--gamma G] [--ent-coef C] [--completion-bonus B] [--unfinished-cost C] \
         [--value-clip on|off] [--value-norm on|off] [--critic-max-grad-norm G] \
         [--critic-learning-rate LR] [--target-kl KL] [--lr-decay-updates U] \
-        [--noise-hold K] [--state-std] \
+        [--noise-hold K] [--state-std] [--priorities] \
         [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
 writes the run folder of :mod:`jcbf.runs`. ``--resume`` continues from the
@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="decay the learning rate linearly to 0 over this many updates")
     levers.add_argument("--state-std", action="store_true", default=None,
                         help="state-dependent exploration std (a per-agent offset)")
+    levers.add_argument("--priorities", action="store_true", default=None,
+                        help="robots draw a priority at reset and broadcast it; the policy "
+                             "sees prio_j - prio_i on each neighbour (tie-breaking)")
     levers.add_argument("--noise-hold", type=int,
                         help="hold each exploration draw for this many steps (default 1)")
     add_qp_rows_arguments(parser)
@@ -214,6 +217,9 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
         policy_config = dataclasses.replace(policy_config, aggregation=args.aggregation)
     if args.state_std:
         policy_config = dataclasses.replace(policy_config, state_dependent_std=True)
+    if args.priorities:
+        policy_config = dataclasses.replace(policy_config, priority_input=True)
+        controller = dataclasses.replace(controller, draw_priorities=True)
     # The configs validate their fields; cli_main names the flag of a field at fault.
     algo = base.algo if args.algo is None else args.algo
     apg_kw = {}

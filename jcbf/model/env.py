@@ -76,12 +76,13 @@ class EnvParams:
     solver: SolverConfig = struct.field(pytree_node=False, default=SolverConfig())
     tables: TableSpec | None = struct.field(pytree_node=False, default=None)
     perturbed: bool = struct.field(pytree_node=False, default=True)
+    draw_priorities: bool = struct.field(pytree_node=False, default=False)
 
 
 @struct.dataclass
 class EnvState:
     """positions, velocities, goals, starts [N, 2]; obstacles [M, 2]; reached [N] bool
-    (sticky); t [] int32 steps taken; done [] bool."""
+    (sticky); t [] int32 steps taken; done [] bool; priorities [N] or None."""
 
     positions: jax.Array
     velocities: jax.Array
@@ -91,6 +92,9 @@ class EnvState:
     reached: jax.Array
     t: jax.Array
     done: jax.Array
+    # [N] in [0, 1): each robot's priority, drawn at reset and broadcast with its state
+    # (ControllerConfig.draw_priorities; the policy's tie-breaking input), else None.
+    priorities: jax.Array | None = None
 
 
 def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerConfig(), *,
@@ -137,7 +141,7 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
         neighbour_velocity_weight=f32(1.0 if config.neighbour_model == "velocity" else 0.0),
         agent_barrier_share=f32(1.0 if config.neighbour_model == "velocity" else 0.5),
         num_agents=n_pad, num_obstacles=m_pad, solver=config.solver, tables=spec,
-        perturbed=reach > 0.0,
+        perturbed=reach > 0.0, draw_priorities=config.draw_priorities,
     )
 
 
@@ -157,8 +161,22 @@ def _layout_is_clear(starts, goals, obstacles, params: EnvParams) -> jax.Array:
     return clear
 
 
+# fold_in stream of the priorities' draw, apart from the layout's (unchanged by it).
+PRIORITY_STREAM = 0x9e10
+
+
 def reset(key: jax.Array, params: EnvParams) -> EnvState:
-    """Initial state: the base layout plus its seeded perturbation (no overlaps)."""
+    """Initial state: the base layout plus its seeded perturbation (no overlaps), and with
+    ``params.draw_priorities`` every robot's priority, uniform in [0, 1) from a stream of
+    its own (so the layout is that of the same key without priorities)."""
+    state = _reset_layout(key, params)
+    if params.draw_priorities:
+        state = state.replace(priorities=jax.random.uniform(
+            jax.random.fold_in(key, PRIORITY_STREAM), (params.num_agents,)))
+    return state
+
+
+def _reset_layout(key: jax.Array, params: EnvParams) -> EnvState:
     n, m = params.num_agents, params.num_obstacles
     if not params.perturbed:  # the base layout is the only one (validated when built)
         return _initial_state(params.starts, params.goals, params.obstacles, params)

@@ -10,7 +10,9 @@ this rescaling by constants keeps every invariance):
   ``||p_j - p_i||`` and the clearance ``||p_j - p_i|| - R_i - R_j`` (6 in all, else 4);
 * obstacle edge l -> i: ``o_l - p_i`` (2); rich adds the distance and the clearance
   ``||o_l - p_i|| - R_i - R_l`` (4 in all, else 2);
-* ego (rich only): ``d_i - p_i`` (2), ``||d_i - p_i||`` (1), ``v_i`` (2) (5, else 0).
+* ego (rich only): ``d_i - p_i`` (2), ``||d_i - p_i||`` (1), ``v_i`` (2) (5, else 0);
+* with ``PolicyConfig.priority_input``, each agent edge also carries ``prio_j - prio_i``
+  (1), the priorities the robots drew at reset and broadcast (tie-breaking, issue 24).
 
 ``PolicyConfig(ego_features=False)`` is the paper-exact variant: the messages see only
 ``x_j - x_i`` and ``o_l - p_i``, and F_u sees only the two aggregated messages.
@@ -104,6 +106,12 @@ def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig,
     if config.ego_features:
         dist = safe_norm(rel_p)
         parts += [dist[:, None] * length, (dist - r[i] - r[j])[:, None] * length]
+    if config.priority_input:
+        if state.priorities is None:
+            raise InputError("local_graph: the policy reads priorities "
+                             "(PolicyConfig.priority_input) but the state has none: set "
+                             "ControllerConfig.draw_priorities")
+        parts.append((state.priorities[j] - state.priorities[i])[:, None])
     agent_features = jnp.where(ea.mask[:, None], jnp.concatenate(parts, axis=-1), 0.0)
 
     i, m = eo.receivers, eo.senders

@@ -199,7 +199,7 @@ def _placeholder_state(params: EnvParams) -> EnvState:
     return EnvState(positions=params.starts, velocities=jnp.zeros_like(params.starts),
                     goals=params.goals, starts=params.starts, obstacles=params.obstacles,
                     reached=jnp.zeros(n, bool), t=jnp.zeros((), jnp.int32),
-                    done=jnp.zeros((), bool))
+                    done=jnp.zeros((), bool), priorities=jnp.zeros(n))
 
 
 def init(key: jax.Array, env_params: EnvParams, config: PolicyConfig = PolicyConfig()):

@@ -120,6 +120,11 @@ class RobotController:
         if not isinstance(policy_config, PolicyConfig):
             raise InputError.for_field("policy_config", f"must be a PolicyConfig, got "
                                        f"{type(policy_config).__name__}")
+        if policy_config.priority_input:
+            raise InputError.for_field(
+                "policy_config", "reads neighbours' priorities (priority_input), which a "
+                "robot's observation does not carry yet; train without --priorities to "
+                "deploy")
         self._setup(controller_config,
                     _capacity("max_neighbours", max_neighbours, DEFAULT_MAX_NEIGHBOURS,
                               policy_config.max_agent_neighbours),
