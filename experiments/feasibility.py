@@ -1,5 +1,6 @@
 """Feasibility (paper Fig. 4), tested fairly: online CBFs vs the best fixed CBF of an
-exhaustive grid search on `narrow_passage`, `cross`, `cross_dense` and `singularity`.
+exhaustive grid search on `narrow_passage`, `ordering_passage`, `cross`, `cross_dense` and
+`singularity`, with a searched ORCA row beside them (skipped without pyrvo).
 
     python experiments/feasibility.py [--quick] [--scenarios NAME ...] \
         [--runs-dir DIR | --run RUN_DIR] [--train-seeds 0,1,2] [--updates U] \
@@ -46,9 +47,9 @@ from jcbf.config import to_jsonable
 from jcbf.scenarios import get_scenario
 from jcbf.sweep import RANK_CRITERIA
 
-SCENARIOS = ("narrow_passage", "cross", "cross_dense", "singularity")
+SCENARIOS = ("narrow_passage", "ordering_passage", "cross", "cross_dense", "singularity")
 LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF (collision-free rank)",
-          "best_fixed_success": "best fixed CBF (success rank)"}
+          "best_fixed_success": "best fixed CBF (success rank)", "orca": "ORCA (searched)"}
 
 
 def build_parser() -> excli.ExperimentParser:
@@ -77,8 +78,10 @@ def run_scenario(name: str, scale: ex.Scale, search_seeds: list[int], test_seeds
                                controller, out / "search", scale.max_steps)
     learned = ex.learned_row(name, scenario, scale, out / "run", search_seeds, test_seeds,
                              given, progress)
+    orca_ev = ex.evaluate_orca(scenario, search_seeds, test_seeds, scale.max_steps, ex.log)
     first = learned.mean[0]
-    methods = [first, *fixed.tested.values()]
+    others = [*fixed.tested.values(), *([] if orca_ev is None else [orca_ev])]
+    methods = [first, *others]
     for ev in methods:
         ex.write_evaluation(ev, out / ev.method,
                             meta={"scenario": name, **learned.policies[0].describe()})
@@ -93,14 +96,18 @@ def run_scenario(name: str, scale: ex.Scale, search_seeds: list[int], test_seeds
     results = {"experiment": "feasibility", "scenario": name, "search_seeds": search_seeds,
                "test_seeds": test_seeds, "grid": list(scale.grid), "verdict": verdict,
                "fixed": fixed.results(), "online": learned.results(),
-               "methods": ex.method_results(list(fixed.tested.values()))}
+               "methods": ex.method_results(others),
+               "orca": None if orca_ev is None else orca_ev.orca}
     ex.write_json(out / ex.RESULTS_FILE, results, "results file")
-    return {"results": results, "learned": learned, "fixed": fixed, "verdict": verdict}
+    return {"results": results, "learned": learned, "fixed": fixed, "verdict": verdict,
+            "orca": orca_ev}
 
 
 def scenario_text(name: str, item: dict) -> str:
     fixed = item["fixed"]
     baselines = [(LABELS[m], ev) for m, ev in fixed.tested.items()]
+    if item["orca"] is not None:
+        baselines.append((LABELS["orca"], item["orca"]))
     missing = [LABELS[m] for m in ex.FIXED_METHODS if m not in fixed.tested]
     return (f"### `{name}`: {item['verdict']}\n\n"
             + ex.comparison_table(item["learned"], baselines, missing))

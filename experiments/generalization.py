@@ -49,7 +49,8 @@ from jcbf.sweep import RANK_CRITERIA
 
 SCENARIO = "generalization"
 LABELS = {"online": "online CBF", "best_fixed": "best fixed CBF (collision-free rank)",
-          "best_fixed_success": "best fixed CBF (success rank)", "random": "random CBF"}
+          "best_fixed_success": "best fixed CBF (success rank)", "random": "random CBF",
+          "orca": "ORCA (searched)"}
 # Fig. 5b's metrics
 BAR_METRICS = ("spl", "pct_speed")
 
@@ -116,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
     learned = ex.learned_row(SCENARIO, scenario, scale, out / "run", search_seeds,
                              test_seeds, given, progress=not args.no_progress)
     random = ex.evaluate_random(scenario, test_seeds, controller, scale.max_steps)
-    baselines = [*fixed.tested.values(), random]
+    orca_ev = ex.evaluate_orca(scenario, search_seeds, test_seeds, scale.max_steps, ex.log)
+    baselines = [*fixed.tested.values(), random, *([] if orca_ev is None else [orca_ev])]
     for ev in [learned.mean[0], *baselines]:
         ex.write_evaluation(ev, out / ev.method, meta={"scenario": SCENARIO,
                                                        **learned.policies[0].describe()})

@@ -18,6 +18,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from jcbf.baselines import orca
 from jcbf.config import ControllerConfig
 from jcbf.evaluate import write_evaluation as write_evaluation_folder
 from jcbf.model import env
@@ -37,7 +38,8 @@ class Evaluation:
     method: its name in results and file names ("online", "fixed_min", ...); policy:
     "online", "fixed" or "random"; metrics: name -> [S] per-episode values (DESIGN 2);
     trajectories: Trajectory with leading axis [S] (untrimmed); env_params: of the
-    episodes; cbf_params: the fixed (zeta_a, zeta_o, eta_a, eta_o), else None.
+    episodes; cbf_params: the fixed (zeta_a, zeta_o, eta_a, eta_o), else None; orca:
+    ORCA's parameters for policy "orca".
     """
 
     method: str
@@ -48,6 +50,7 @@ class Evaluation:
     env_params: env.EnvParams
     cbf_params: tuple[float, ...] | None = None
     wall_s: float | None = None
+    orca: dict | None = None  # ORCA's searched parameters, for policy "orca"
 
     @property
     def summary(self) -> dict[str, dict[str, float]]:
@@ -57,8 +60,11 @@ class Evaluation:
     def record(self, seed: int) -> dict[str, np.ndarray]:
         """The DESIGN-4 record of the episode of `seed`."""
         index = self.seeds.index(int(seed))
-        return to_record(jax.tree.map(lambda x: x[index], self.trajectories),
-                                 self.env_params)
+        record = to_record(jax.tree.map(lambda x: x[index], self.trajectories),
+                           self.env_params)
+        if self.policy == "orca":
+            record["controller"] = np.asarray(orca.CONTROLLER)
+        return record
 
 
 def experiment_env_params(scenario: Scenario, controller: ControllerConfig,
@@ -121,6 +127,27 @@ def evaluate_random(scenario: Scenario, seeds: Sequence[int],
                       env_params=params, wall_s=time.perf_counter() - start)
 
 
+def evaluate_orca(scenario: Scenario, search_seeds: Sequence[int], test_seeds: Sequence[int],
+                  max_steps: int | None = None, log=None) -> Evaluation | None:
+    """ORCA (:mod:`jcbf.baselines.orca`) searched on `search_seeds` (collision-free first,
+    like the fixed CBF) and played on `test_seeds`, as method ``orca``; None, with one
+    line through `log`, when the optional extra pyrvo is not installed."""
+    if not orca.available():
+        if log is not None:
+            log(f"skipping the ORCA row: {orca.INSTALL_HINT}")
+        return None
+    params = experiment_env_params(scenario, ControllerConfig(), max_steps)
+    best, _ = orca.search(params, search_seeds)
+    start = time.perf_counter()
+    trajs, per_episode = orca.orca_episodes(params, [int(s) for s in test_seeds], best)
+    if log is not None:
+        log(f"{scenario.name}: ORCA searched on {len(search_seeds)} seeds: "
+            f"{dataclasses.asdict(best)}")
+    return Evaluation(method="orca", policy="orca", seeds=tuple(int(s) for s in test_seeds),
+                      metrics=per_episode, trajectories=trajs, env_params=params,
+                      wall_s=time.perf_counter() - start, orca=dataclasses.asdict(best))
+
+
 def write_evaluation(ev: Evaluation, out_dir: str | Path, meta: Mapping | None = None,
                      figures: int = 0) -> dict:
     """An eval folder for one method (eval.json, episode_SSS.npz, the format of
@@ -133,5 +160,10 @@ def write_evaluation(ev: Evaluation, out_dir: str | Path, meta: Mapping | None =
     if ev.policy == "random":
         meta.update(period=RANDOM_CBF_PERIOD,
                     policy_key="jax.random.fold_in(jax.random.PRNGKey(seed), 1)")
+    record_keys = None
+    if ev.policy == "orca":
+        meta["orca"] = ev.orca
+        record_keys = {"controller": orca.CONTROLLER}
     return write_evaluation_folder(ev.trajectories, ev.metrics, ev.env_params, ev.seeds,
-                                   Path(out_dir), meta, figures, ev.wall_s)
+                                   Path(out_dir), meta, figures, ev.wall_s,
+                                   record_keys=record_keys)

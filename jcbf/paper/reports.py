@@ -171,7 +171,9 @@ def comparison_table(learned: LearnedRow | None, baselines: Sequence[tuple[str, 
                         + metric_table_rows(learned.summary(which), FAIR_METRICS)
                         + [ttq if which == "mean" else "-"])
     for label, ev in baselines:
-        rows.append([label, f"{len(ev.seeds)} test episodes", format_cbf_params(ev.cbf_params)]
+        params = (format_cbf_params(ev.cbf_params) if ev.orca is None else
+                  f"ORCA: horizon {ev.orca['time_horizon']:g} s, noise {ev.orca['noise']:g}")
+        rows.append([label, f"{len(ev.seeds)} test episodes", params]
                     + metric_table_rows(ev.summary, FAIR_METRICS) + ["-"])
     for label in missing:
         rows.append([label, "-", "none qualifies"] + ["-"] * (len(FAIR_METRICS) + 1))
