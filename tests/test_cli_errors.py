@@ -260,8 +260,12 @@ USAGE_CASES = [
      "argument --fixed: invalid float value: 'x'"),
     ("robot", ["--bogus"], "COMMAND"),
     ("robot", ["serve", "--controller", "OUT", "--bogus"], "unrecognized arguments: --bogus"),
-    ("robot", ["serve", "--controller", "OUT", "--step", "x"],
-     "argument --step: invalid int value: 'x'"),
+    ("robot", ["serve", "--checkpoint", "OUT", "--step", "x"],
+     "--step must be best, last or a checkpoint step, got 'x'"),
+    ("baselines.orca", ["--scenario", "poc", "--out", "OUT", "--bogus"],
+     "unrecognized arguments: --bogus"),
+    ("baselines.orca", ["--scenario", "poc", "--out", "OUT", "--episodes", "x"],
+     "argument --episodes: invalid int value: 'x'"),
     ("experiments/poc.py", ["--bogus"], "unrecognized arguments: --bogus"),
     ("experiments/poc.py", ["--seeds", "x"], "argument --seeds: invalid int value: 'x'"),
 ]
@@ -292,10 +296,11 @@ def test_usage_cases_cover_every_cli():
     """Every `python -m jcbf.X` (a jcbf/X/__main__.py), and every CLI module of jcbf/cli
     (but the shared ones), is in USAGE_CASES."""
     covered = {c[0] for c in USAGE_CASES}
-    shims = {p.parent.name for p in (REPO / "jcbf").glob("*/__main__.py")}
+    shims = {".".join(p.parent.relative_to(REPO / "jcbf").parts)
+             for p in (REPO / "jcbf").glob("**/__main__.py")}
     modules = {p.stem for p in (REPO / "jcbf" / "cli").glob("*.py")} - {
         "__init__", "common", "experiments"}
-    assert shims == modules
+    assert {s.split(".")[-1] for s in shims} == modules  # jcbf.baselines.orca -> cli/orca
     assert shims <= covered
 
 
