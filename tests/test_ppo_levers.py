@@ -199,23 +199,17 @@ def test_separate_clips_keep_the_actor_update_independent_of_the_critic():
     assert np.max(np.abs(joint)) < 0.5 * np.max(np.abs(actor_update(BASE, 0.0)))
 
 
-def test_value_norm_update_learns_standardised_targets():
-    config = dataclasses.replace(BASE, value_norm=True, clip_value=False)
-    runner = _runner(config)
-    assert float(runner.algo_state["return_weight"]) == 0.0
-    runner, metrics = ppo.compiled_update(runner, ENV_PARAMS, config, POLICY_CONFIG)
-    assert float(runner.algo_state["return_weight"]) == pytest.approx(1 - value_norm.DECAY)
-    assert np.isfinite(float(metrics["explained_variance"]))
-    assert float(metrics["return_std"]) > 0
-
-
 def test_resume_with_lever_state_is_bit_identical(tmp_path):
     config = dataclasses.replace(
         TrainConfig(), scenario=None, scenario_file="tiny.json", updates=4,
         checkpoint_every=2, eval_episodes=0, policy=POLICY_CONFIG,
         ppo=dataclasses.replace(BASE, value_norm=True, noise_hold=3, target_kl=0.05,
                                 lr_decay_updates=8, critic_max_grad_norm=1.0))
-    straight, _ = train.train(config, SCENARIO, tmp_path / "straight", progress=False)
+    straight, rows = train.train(config, SCENARIO, tmp_path / "straight", progress=False)
+    # Four updates of running statistics: the debiasing weight is 1 - DECAY^4.
+    assert float(straight.algo_state["return_weight"]) == pytest.approx(
+        1 - value_norm.DECAY ** 4, rel=1e-5)
+    assert all(np.isfinite(r["explained_variance"]) and r["return_std"] > 0 for r in rows)
     train.train(dataclasses.replace(config, updates=2), SCENARIO, tmp_path / "half",
                 progress=False)
     resumed, _ = train.train(config, SCENARIO, tmp_path / "half", resume=True,
