@@ -172,6 +172,27 @@ VARIANTS = {
     "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0 at the end",
               lambda c: _ppo(target_kl=0.02, lr_decay_updates=c.updates)(c)),
 }
+
+
+def variant(name: str):
+    """(description, config -> config) of a variant: one of VARIANTS, or several joined
+    by '+' (their changes applied in turn, e.g. ``std_low+prio``)."""
+    parts = name.split("+")
+    for part in parts:
+        if part not in VARIANTS:
+            raise InputError.for_field("variants", f"unknown variant {part!r}; choose from "
+                                       f"{', '.join(VARIANTS)} (or join them with +)")
+    if len(parts) == 1:
+        return VARIANTS[name]
+
+    def change(config):
+        for part in parts:
+            config = VARIANTS[part][1](config)
+        return config
+
+    return " + ".join(VARIANTS[p][0] for p in parts), change
+
+
 # The final table's columns (test seeds, mean action).
 TABLE_METRICS = ("episode_success", "success", "deep_collisions", "spl", "pct_speed")
 
@@ -198,9 +219,7 @@ def stability(curve: list[dict[str, Any]], threshold: float = ex.QUALITY) -> dic
 def run_ablation(args, quick: bool) -> int:
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
     for name in names:
-        if name not in VARIANTS:
-            raise InputError.for_field("variants", f"unknown variant {name!r}; choose from "
-                                       f"{', '.join(VARIANTS)}")
+        variant(name)  # unknown names: one line before any work
     scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     train_seeds = [int(s) for s in args.train_seeds.split(",")] if not quick else [0]
     updates = QUICK["updates"] if quick else args.updates
@@ -217,7 +236,7 @@ def run_ablation(args, quick: bool) -> int:
         scenario = get_scenario(scenario_name)
         rows, per_variant = [], {}
         for name in names:
-            describe, change = VARIANTS[name]
+            describe, change = variant(name)
             seeds_out = []
             for seed in train_seeds:
                 config = change(base_config(scenario_name, seed, updates, curve_every,
@@ -328,7 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default="narrow_passage", help="check's scenario")
     parser.add_argument("--train-seed", type=int, default=0, help="check's training seed")
     parser.add_argument("--variants", default=",".join(VARIANTS),
-                        help=f"ablation rows, from: {', '.join(VARIANTS)}")
+                        help=f"ablation rows, from: {', '.join(VARIANTS)}; a+b combines")
     parser.add_argument("--scenarios", default="narrow_passage", help="ablation scenarios")
     parser.add_argument("--train-seeds", default="0,1,2", help="ablation training seeds")
     parser.add_argument("--updates", type=int, default=80)
