@@ -9,7 +9,7 @@ from conftest import make_scenario
 
 from jcbf.model import env
 from jcbf.policies import FixedCBF
-from jcbf.rollout.causes import CAUSES, STILL_DISTANCE, WINDOW, cause_counts, failure_causes
+from jcbf.rollout.causes import CAUSES, WINDOW, cause_counts, failure_causes
 from jcbf.rollout.runner import compiled_policy_rollouts
 from jcbf.rollout.scan import episode_keys
 
@@ -57,14 +57,14 @@ def test_moving_at_the_cap_and_blocked():
     assert causes_of(ep) == ["blocked", "moving_at_cap", "trapped"]
 
 
-def test_still_is_judged_by_path_length_not_net_displacement():
+def test_still_is_judged_by_net_displacement_not_path_length():
     ep = episode([[0.0, 0.0], [5.0, 5.0]])
-    # Chattering by 1 mm back and forth: 40 mm of path in the window, zero net motion.
-    ep["positions"][1::2, 0, 0] = 0.001
-    assert causes_of(ep)[0] == "moving_at_cap"
-    # Below the threshold (the whole window's path is under 1 cm): still.
-    ep["positions"][1::2, 0, 0] = 0.4 * STILL_DISTANCE / WINDOW
+    # Oscillating in place by 2.5 cm a step (a limit cycle): 1 m of path, no progress.
+    ep["positions"][1::2, 0, 0] = 0.025
     assert causes_of(ep)[0] == "trapped"
+    # A steady 2 cm over the window is progress.
+    ep["positions"][:, 0, 0] = np.linspace(0.0, 0.03, T + 1)
+    assert causes_of(ep)[0] == "moving_at_cap"
 
 
 def test_infeasible_stall_and_collided_take_precedence():

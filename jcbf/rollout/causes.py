@@ -9,19 +9,20 @@ The causes (:data:`CAUSES`), checked in this order, the first that holds:
 * ``reached``: at its goal at the end;
 * ``infeasible_stall``: its QP was not solved on at least one of the last
   :data:`WINDOW` steps;
-* ``moving_at_cap``: it travelled at least :data:`STILL_DISTANCE` over the last
-  :data:`WINDOW` steps (the time cap cut it while it was still going);
-* ``blocked``: still (less than :data:`STILL_DISTANCE` travelled over the window), with a
-  *moving* agent within the sensing radius sigma at the end;
+* ``moving_at_cap``: it moved at least :data:`STILL_DISTANCE` (net) over the last
+  :data:`WINDOW` steps (the time cap cut it while it was still making progress);
+* ``blocked``: still (moved less than :data:`STILL_DISTANCE`, net, over the window), with
+  a *moving* agent within the sensing radius sigma at the end;
 * ``deadlocked``: still, no moving agent within sigma, and a still agent within sigma
   that is not home: a mutual static equilibrium;
 * ``trapped``: still, with nothing within sigma but obstacles and agents at home: a
   static equilibrium that no CBF parameter can undo (README, "Failure causes": with only
   static rows active, the QP's control never increases the distance to the goal).
 
-"Still" and "moving" are judged over the same window, by path length, so that a control
-that chatters around an equilibrium counts as still. An episode shorter than the window
-is judged over all its steps. Padding agents get -1.
+"Still" and "moving" are judged over the same window by net displacement, so that a
+control that oscillates in place (a limit cycle of the discrete controller: two agents
+wedged side by side in a gap swing back and forth at full speed) counts as still. An
+episode shorter than the window is judged over all its steps. Padding agents get -1.
 """
 
 from __future__ import annotations
@@ -77,8 +78,9 @@ def failure_causes(positions, feasible, reached, obstacles, agent_radii, obstacl
     start = jnp.maximum(num_steps - window, 0)
     steps = jnp.arange(t_max)
     in_window = (steps >= start) & (steps < num_steps)  # [T]
-    step_len = safe_norm(positions[1:] - positions[:-1])  # [T, N]
-    travelled = jnp.sum(jnp.where(in_window[:, None], step_len, 0.0), axis=0)  # [N]
+    # Net displacement over the window: an agent that oscillates in place (a limit cycle
+    # of the discrete QP controller, e.g. two agents wedged in a gap) makes no progress.
+    travelled = safe_norm(positions[num_steps] - positions[start])  # [N]
     still = travelled < still_distance
     infeasible = jnp.any(in_window[:, None] & ~feasible, axis=0)
     end = positions[num_steps]  # [N, 2]

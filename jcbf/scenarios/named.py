@@ -31,6 +31,7 @@ def _named(
     perturb: float = 0.0,
     obstacle_perturb: float = 0.0,
     shift: float = 0.0,
+    obstacle_radius: float = OBSTACLE_RADIUS,
 ) -> Scenario:
     starts_arr = np.array(starts, dtype=float)
     obstacles_arr = np.array(obstacles, dtype=float).reshape(-1, 2)
@@ -40,7 +41,7 @@ def _named(
         goals=np.array(goals, dtype=float),
         obstacles=obstacles_arr,
         agent_radii=np.full(len(starts_arr), AGENT_RADIUS),
-        obstacle_radii=np.full(len(obstacles_arr), OBSTACLE_RADIUS),
+        obstacle_radii=np.full(len(obstacles_arr), obstacle_radius),
         max_steps=max_steps,
         perturb=perturb,
         obstacle_perturb=obstacle_perturb,
@@ -93,29 +94,28 @@ def narrow_passage() -> Scenario:
     )
 
 
-# The ordering passage's funnel arms: disks stepping back from the gap's disks at
-# (+-0.7, 0) by (0.8, 0.7) m, on both sides of the wall and both ends of the gap.
-_FUNNEL_STEPS = 3
-_FUNNEL_RUN, _FUNNEL_RISE = 0.8, 0.7
+# The ordering passage: two large disks whose inflated surfaces leave a one-agent gap.
+_ORDERING_RADIUS = 2.0  # m
+_ORDERING_GAP = 0.4  # m between the disks' surfaces, as narrow_passage's
 
 
 def ordering_passage() -> Scenario:
-    """narrow_passage's swap through a funnel instead of a flat wall: only ordering is
+    """narrow_passage's swap through a gap between two large disks: only ordering is
     hard."""
-    arms = [[sx * (0.7 + _FUNNEL_RUN * k), sy * _FUNNEL_RISE * k]
-            for k in range(1, _FUNNEL_STEPS + 1) for sx in (1, -1) for sy in (1, -1)]
+    centre = _ORDERING_RADIUS + _ORDERING_GAP / 2
     return _named(
         "ordering_passage",
-        starts=[[-1.0, 2.0], [1.0, 2.0], [-1.0, -2.0], [1.0, -2.0]],
-        goals=[[1.0, -2.0], [-1.0, -2.0], [1.0, 2.0], [-1.0, 2.0]],
-        obstacles=[[0.7, 0.0], [-0.7, 0.0], *arms],
+        starts=[[-1.0, 3.0], [1.0, 3.0], [-1.0, -3.0], [1.0, -3.0]],
+        goals=[[1.0, -3.0], [-1.0, -3.0], [1.0, 3.0], [-1.0, 3.0]],
+        obstacles=[[-centre, 0.0], [centre, 0.0]],
+        obstacle_radius=_ORDERING_RADIUS,
         perturb=0.1,
         description="""
-            Ordering passage: narrow_passage's two pairs swap sides through the same 0.4 m
-            gap at the origin, but the wall is a funnel on each side: from the gap's disks
-            at x = +-0.7, arms of 3 disks step back by 0.8 m in x and 0.7 m in y, so every
-            contact point with the wall slides towards the gap (a lone agent reaches its
-            goal from every start of its approach: docs/basins) and the only difficulty
+            Ordering passage: narrow_passage's two pairs swap sides diagonally through the
+            same 0.4 m gap at the origin, but the gap is between two disks of radius 2 m
+            instead of a wall of overlapping 0.5 m disks. Convex walls have no notch where
+            two inflated disks meet, so a lone agent slides along them to the gap from every
+            start of its approach (the basin map, docs/failures) and the only difficulty
             left is who goes first. Starts and goals jitter by up to 0.1 m per axis.
         """,
     )
