@@ -109,7 +109,8 @@ def test_named_scenario_is_valid_and_well_formed(name):
     for arr in (s.starts, s.goals, s.obstacles, s.agent_radii, s.obstacle_radii):
         assert arr.dtype == np.float64
     np.testing.assert_array_equal(s.agent_radii, 0.15)
-    np.testing.assert_array_equal(s.obstacle_radii, 0.5)
+    # The ordering passage's walls are two 2 m disks (convex: no notch to trap an agent).
+    np.testing.assert_array_equal(s.obstacle_radii, 2.0 if name == "ordering_passage" else 0.5)
     assert len(s.description) > 80 and "\n" not in s.description
     # Deterministic base layout.
     t = NAMED_SCENARIOS[name]()
@@ -126,6 +127,8 @@ def test_named_scenario_goals_are_reachable_in_time(name):
     lengths = np.linalg.norm(s.goals - s.starts, axis=1)
     if name == "generalization":
         assert lengths.min() >= 6.0  # the larger area
+    elif name == "ordering_passage":
+        assert np.all((lengths >= 6.0) & (lengths <= 6.5))  # around the 2 m disks' gap
     else:
         assert np.all((lengths >= 3.5) & (lengths <= 5.5))
 
