@@ -323,9 +323,13 @@ def _table_row(name: str, seeds_out: list[dict[str, Any]]) -> list[str]:
 def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
     """Search-seed episode success against updates: one panel per variant, one line per
     training seed."""
-    fig = new_figure((3.0 * len(per_variant), 2.8))
-    axes = np.atleast_1d(fig.subplots(1, len(per_variant), sharey=True))
-    for ax, (name, entry) in zip(axes, per_variant.items(), strict=True):
+    cols = min(len(per_variant), 5)
+    rows = -(-len(per_variant) // cols)
+    fig = new_figure((3.0 * cols, 2.6 * rows))
+    axes = np.atleast_1d(fig.subplots(rows, cols, sharey=True, squeeze=False)).ravel()
+    for ax in axes[len(per_variant):]:
+        ax.set_visible(False)
+    for ax, (name, entry) in zip(axes[: len(per_variant)], per_variant.items(), strict=True):
         for k, seed in enumerate(entry["seeds"]):
             ax.plot([p["update"] for p in seed["curve"]],
                     [p["episode_success"] for p in seed["curve"]], marker="o", ms=2,
@@ -334,8 +338,10 @@ def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("update")
         ax.set_ylim(-0.02, 1.02)
-    axes[0].set_ylabel(f"episode success, search seeds ({title})")
+    for ax in axes[::cols]:
+        ax.set_ylabel("episode success\n(search seeds)", fontsize=8)
     axes[0].legend(fontsize=7)
+    fig.suptitle(f"{title}: one panel per variant, one line per training seed", fontsize=9)
     save_png(fig, path)
 
 
