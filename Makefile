@@ -77,7 +77,10 @@ gifs: $(STAMP)
 ## CBF is grid-searched on seeds 1000..1019 and every method tested on seeds 0..19; each
 ## learned row trains 3 seeds (80 updates of 1,024 x 8 steps) with learning curves on the
 ## search seeds. Then the box-bound check of the singularity, the robustness to sensing
-## (which plays the runs trained above), and results/summary.md. Trained runs are kept in
+## (which plays the runs trained above), the failure analysis (basin maps, the ordering
+## passage, ORCA searched and tested; README, Why agents fail) and results/summary.md.
+## The feasibility and generalisation tables carry a searched ORCA row (pyrvo is installed
+## by make; without it the row is skipped with one line). Trained runs are kept in
 ## results/<experiment>/.../run/seed<k> and reused by the next `make experiments`.
 ## About 1 h 40 min on 2 CPU cores; smoke tests: `python experiments/<name>.py --quick`.
 experiments: $(STAMP)
@@ -86,6 +89,9 @@ experiments: $(STAMP)
 	$(PY) experiments/generalization.py --out results/generalization
 	$(PY) experiments/box_singularity.py --out results/box_singularity
 	$(PY) experiments/robustness.py --out results/robustness
+	$(PY) experiments/basins.py --out results/basins
+	$(PY) experiments/ordering.py --out results/ordering
+	$(PY) experiments/orca_baseline.py --out results/orca
 	$(PY) experiments/summary.py --results results
 
 clean:
