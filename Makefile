@@ -82,7 +82,8 @@ gifs: $(STAMP)
 ## The feasibility and generalisation tables carry a searched ORCA row (pyrvo is installed
 ## by make; without it the row is skipped with one line). Trained runs are kept in
 ## results/<experiment>/.../run/seed<k> and reused by the next `make experiments`.
-## About 1 h 40 min on 2 CPU cores; smoke tests: `python experiments/<name>.py --quick`.
+## About 1 h 40 min on 2 CPU cores, and about 1 h more for the failure analysis (ORCA in
+## Python: a 1,024-agent episode takes 3 min); smoke tests: `python experiments/<name>.py --quick`.
 experiments: $(STAMP)
 	$(PY) experiments/poc.py --out results/poc
 	$(PY) experiments/feasibility.py --out results/feasibility
