@@ -143,13 +143,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="results/orca")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
-    if not orca.available():
-        raise InputError(orca.INSTALL_HINT)
     names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     scale_seeds = [int(s) for s in args.scale_seeds.split(",") if s.strip()]
     if len(scale_seeds) != len(sizes):
         raise InputError.for_field("scale-seeds", f"needs one count per size ({len(sizes)})")
+    if not orca.available():
+        raise InputError(orca.INSTALL_HINT)
     num_seeds = 2 if args.quick else args.seeds
     if args.quick:
         sizes, scale_seeds = sizes[:1], [1]

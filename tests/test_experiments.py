@@ -595,3 +595,62 @@ def test_apg_vs_ppo_script_quick(tmp_path):
     data = json.loads((out / "results.json").read_text())
     assert set(data["scenarios"]["poc"]["algos"]) == {"ppo", "apg"}
     assert [g["horizon"] for g in data["gradient_norms"]] == [2, 4]
+
+
+def test_stability_variants_change_only_their_levers():
+    """Each ppo_stability variant changes jcbf.train's defaults in its own fields only, and
+    a + combination applies all of its parts."""
+    stability = _script("ppo_stability")
+    base = stability.base_config("narrow_passage", 0, 40, 5)
+
+    def changed(config):
+        return sorted(f"{part}.{f.name}" for part in ("ppo", "controller", "policy")
+                      for f in dataclasses.fields(getattr(base, part))
+                      if getattr(getattr(base, part), f.name)
+                      != getattr(getattr(config, part), f.name))
+
+    expected = {"base": [], "gamma999": ["ppo.gamma"], "bonus": ["controller.completion_bonus"],
+                "unfinished": ["controller.unfinished_cost"],
+                "critic": ["ppo.clip_value", "ppo.critic_max_grad_norm", "ppo.value_norm"],
+                "hold10": ["ppo.noise_hold"], "std_low": ["policy.init_log_std"],
+                "prio": ["controller.draw_priorities", "policy.priority_input"],
+                "guard": ["ppo.lr_decay_updates", "ppo.target_kl"]}
+    assert set(expected) == set(stability.VARIANTS)
+    for name, fields in expected.items():
+        assert changed(stability.variant(name)[1](base)) == fields, name
+    combined = stability.variant("unfinished+hold10")[1](base)
+    assert changed(combined) == ["controller.unfinished_cost", "ppo.noise_hold"]
+    assert stability.variant("guard")[1](base).ppo.lr_decay_updates == base.updates
+
+
+@pytest.mark.parametrize("script, argv, message", [
+    ("ppo_stability", ["ablation", "--variants", "base+nope"], "--variants unknown variant"),
+    ("ppo_stability", ["check", "--curve-every", "0"], "--curve-every"),
+    ("basins", ["--points", "1"], "--points"),
+    ("basins", ["--scenarios", "nope"], "unknown scenario"),
+    ("orca_baseline", ["--sizes", "8,16", "--scale-seeds", "1"], "--scale-seeds"),
+])
+def test_failure_and_stability_scripts_refuse_bad_input(script, argv, message, tmp_path,
+                                                         capsys):
+    out = tmp_path / "out"
+    assert _script(script).main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and message in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_failure_and_stability_scripts_run_at_quick_scale(tmp_path):
+    """The issue 24 and 25 scripts end to end at --quick scale."""
+    stability = _script("ppo_stability")
+    assert stability.main(["check", "--quick", "--out", str(tmp_path / "s")]) == 0
+    assert stability.main(["ablation", "--quick", "--variants", "base,prio",
+                           "--out", str(tmp_path / "s")]) == 0
+    assert (tmp_path / "s" / "ablation.md").exists() and (tmp_path / "s" / "check.png").exists()
+    assert _script("basins").main(["--quick", "--scenarios", "ordering_passage",
+                                   "--out", str(tmp_path / "b")]) == 0
+    assert _script("ordering").main(["--quick", "--scenarios", "ordering_passage",
+                                     "--out", str(tmp_path / "o")]) == 0
+    pytest.importorskip("pyrvo")
+    assert _script("orca_baseline").main(["--quick", "--scenarios", "cross",
+                                          "--out", str(tmp_path / "r")]) == 0
