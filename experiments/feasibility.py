@@ -25,10 +25,12 @@ For each scenario:
    online CBF with its mean action and with sampled actions, and both best fixed CBFs.
 
 Nothing is chosen on the test seeds. Writes in OUT: config.json (first), summary.md,
-results.json, and per scenario OUT/<scenario>/: search/ (the sweep: sweep.json with
-both seed ranges, best.json, best_rollout.npz, heatmap.png), the eval folders online/
-(training seed 0's mean action), best_fixed/, best_fixed_success/, online.png and
-best_fixed.png (first test seed's trajectories, Fig. 4), curves.png, results.json.
+results.json, methods.png (episode success and deep collisions of the online CBF, the best
+collision-free fixed CBF and ORCA per scenario), and per scenario OUT/<scenario>/: search/
+(the sweep: sweep.json with both seed ranges, best.json, best_rollout.npz, heatmap.png),
+the eval folders online/ (training seed 0's mean action), best_fixed/,
+best_fixed_success/, orca/, online.png and best_fixed.png (first test seed's trajectories,
+Fig. 4), curves.png, results.json.
 """
 
 from __future__ import annotations
@@ -132,6 +134,23 @@ def summary_text(per_scenario: dict[str, dict], search: list[int], test: list[in
             + "\n".join(scenario_text(n, it) for n, it in per_scenario.items()))
 
 
+def comparison(per_scenario: dict[str, dict]) -> dict[str, dict[str, dict[str, float]]]:
+    """scenario -> method -> test means of episode success and deep collisions, for the
+    at-a-glance figure (methods.png)."""
+    keys = ("episode_success", "deep_collisions")
+    out = {}
+    for name, item in per_scenario.items():
+        online = item["learned"].summary("mean")
+        row = {LABELS["online"]: {k: online[k]["mean"] for k in keys}}
+        fixed = item["fixed"].tested.get("best_fixed")
+        if fixed is not None:
+            row[LABELS["best_fixed"]] = {k: fixed.summary[k]["mean"] for k in keys}
+        if item["orca"] is not None:
+            row[LABELS["orca"]] = {k: item["orca"].summary[k]["mean"] for k in keys}
+        out[name] = row
+    return out
+
+
 def given_runs(args, names: list[str]) -> dict[str, ex.TrainedPolicy]:
     """scenario -> its run of --run / --runs-dir (loaded before any work); {} to train."""
     if args.run is not None:
@@ -179,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
         "results file")
     ex.write_text(out / ex.SUMMARY_FILE,
                   summary_text(per_scenario, search_seeds, test_seeds, scale), "summary")
+    plot.plot_method_comparison(comparison(per_scenario), out / "methods.png",
+                                title="the test seeds, every method on the same layouts")
     print(json.dumps({"out": str(out), **{
         f"{n}/{key}": value for n, item in per_scenario.items() for key, value in (
             ("online", item["learned"].summary("mean")["episode_success"]["mean"]),

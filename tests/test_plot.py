@@ -257,3 +257,14 @@ def test_cli_scenario_file(tmp_path):
     assert_input_error(
         run_cli("--scenario-file", str(tmp_path / "nope.json"), "--out", str(out)), "nope.json"
     )
+
+
+def test_method_comparison_figure(tmp_path):
+    from jcbf.plot import plot_method_comparison
+
+    results = {"narrow_passage": {"online": {"episode_success": 0.1, "deep_collisions": 0.0},
+                                  "ORCA": {"episode_success": 0.25, "deep_collisions": 0.3}},
+               "cross": {"online": {"episode_success": 0.85, "deep_collisions": 20.8}}}
+    assert_png(plot_method_comparison(results, tmp_path / "m.png", title="t"))
+    with pytest.raises(ValueError, match="scenario"):
+        plot_method_comparison({}, tmp_path / "x.png")

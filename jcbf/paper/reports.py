@@ -16,6 +16,7 @@ from jcbf.config import CBF_PARAM_NAMES
 from jcbf.paper.learned import QUALITY, LearnedRow, format_time_to_quality
 from jcbf.paper.methods import Evaluation
 from jcbf.paper.runs import TrainedPolicy
+from jcbf.rollout.causes import CAUSES
 
 # The experiments of `make experiments`, in the order of results/summary.md.
 EXPERIMENTS = ("poc", "feasibility", "generalization", "box_singularity", "robustness")
@@ -153,6 +154,15 @@ FAIR_LABELS = {"episode_success": "episode success", "success": "agents reaching
                "min_clearance": "min clearance (m)"}
 
 
+def causes_cell(summary: Mapping[str, Mapping[str, float]]) -> str:
+    """The mean agents per episode of every failure cause but ``reached`` that occurred,
+    e.g. 'deadlocked 2.4, trapped 0.5' (jcbf.rollout.causes); '-' when none did."""
+    parts = [f"{c.replace('_', ' ')} {summary[f'cause_{c}']['mean']:.2g}" for c in CAUSES
+             if c != "reached" and f"cause_{c}" in summary
+             and summary[f"cause_{c}"]["mean"] > 0]
+    return ", ".join(parts) if parts else "-"
+
+
 def comparison_table(learned: LearnedRow | None, baselines: Sequence[tuple[str, Evaluation]],
                      missing: Sequence[str] = ()) -> str:
     """The table of one scenario: the learned row (mean action, then sampled; mean ± std
@@ -160,7 +170,8 @@ def comparison_table(learned: LearnedRow | None, baselines: Sequence[tuple[str, 
     (label, Evaluation; mean ± std over the test episodes); `missing`: baseline labels
     with nothing to play (e.g. no collision-free combination)."""
     header = ["method", "spread over", "CBF parameters (" + ", ".join(CBF_PARAM_NAMES) + ")"]
-    header += [FAIR_LABELS[m] for m in FAIR_METRICS] + [f"time to {QUALITY:g} (search seeds)"]
+    header += [FAIR_LABELS[m] for m in FAIR_METRICS] + [f"time to {QUALITY:g} (search seeds)",
+                                                        "failures (agents per episode)"]
     rows = []
     if learned is not None:
         seeds = f"{len(learned.train_seeds)} training seeds"
@@ -169,14 +180,16 @@ def comparison_table(learned: LearnedRow | None, baselines: Sequence[tuple[str, 
                              ("sampled", "online CBF (sampled actions)")):
             rows.append([label, seeds, "learned"]
                         + metric_table_rows(learned.summary(which), FAIR_METRICS)
-                        + [ttq if which == "mean" else "-"])
+                        + [ttq if which == "mean" else "-",
+                           causes_cell(learned.summary(which))])
     for label, ev in baselines:
         params = (format_cbf_params(ev.cbf_params) if ev.orca is None else
                   f"ORCA: horizon {ev.orca['time_horizon']:g} s, noise {ev.orca['noise']:g}")
         rows.append([label, f"{len(ev.seeds)} test episodes", params]
-                    + metric_table_rows(ev.summary, FAIR_METRICS) + ["-"])
+                    + metric_table_rows(ev.summary, FAIR_METRICS)
+                    + ["-", causes_cell(ev.summary)])
     for label in missing:
-        rows.append([label, "-", "none qualifies"] + ["-"] * (len(FAIR_METRICS) + 1))
+        rows.append([label, "-", "none qualifies"] + ["-"] * (len(FAIR_METRICS) + 2))
     return markdown_table(header, rows)
 
 

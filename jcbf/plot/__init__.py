@@ -12,8 +12,9 @@
   :func:`plot_quality_curves`, held-out success against training minutes;
 * :mod:`~jcbf.plot.heatmap`: :func:`plot_sweep_heatmap`, success and SPL over the grid
   search's (zeta, eta) grid;
-* :mod:`~jcbf.plot.bars`: :func:`plot_metric_bars`, mean ± std metrics of several
-  methods (Fig. 5b);
+* :mod:`~jcbf.plot.bars`: :func:`plot_method_comparison`, episode success and deep
+  collisions of several methods per scenario; :func:`plot_metric_bars`, mean ± std
+  metrics of several methods (Fig. 5b);
 * :mod:`~jcbf.plot.animate`: :func:`animate_rollout`, a rollout as a GIF or MP4
   (:class:`RolloutAnimation` draws its frames);
 * :mod:`~jcbf.plot.html`: :func:`write_viewer`, a rollout (or two side by side) as one
@@ -28,7 +29,7 @@ nothing ever opens a window. The command line, ``python -m jcbf.plot``, is
 """
 
 from jcbf.plot.animate import RolloutAnimation, animate_rollout
-from jcbf.plot.bars import plot_metric_bars
+from jcbf.plot.bars import plot_method_comparison, plot_metric_bars
 from jcbf.plot.curves import plot_learning_curve, plot_quality_curves
 from jcbf.plot.heatmap import plot_sweep_heatmap
 from jcbf.plot.html import viewer_html, write_viewer
@@ -42,6 +43,7 @@ __all__ = [
     "plot_agent_trace",
     "plot_learning_curve",
     "plot_quality_curves",
+    "plot_method_comparison",
     "plot_metric_bars",
     "plot_rollout",
     "plot_scenario",

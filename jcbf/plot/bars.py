@@ -64,3 +64,41 @@ def plot_metric_bars(summaries: Mapping[str, Mapping[str, Mapping[str, float]]],
     if title:
         ax.set_title(title)
     return save_png(fig, out_path)
+
+
+def plot_method_comparison(results: Mapping[str, Mapping[str, Mapping[str, float]]],
+                           out_path: str | os.PathLike, title: str | None = None) -> Path:
+    """Episode success and deep collisions per episode, side by side for every scenario:
+    results: scenario -> method label -> {"episode_success", "deep_collisions"} (means
+    over the test episodes). Collisions use a symmetric-log axis (0 stays 0)."""
+    scenarios = list(results)
+    if not scenarios:
+        raise ValueError("need at least one scenario")
+    methods = list(dict.fromkeys(m for s in scenarios for m in results[s]))
+    width = 0.8 / len(methods)
+    x = np.arange(len(scenarios), dtype=float)
+    fig = new_figure((max(6.5, 2.0 + 1.5 * len(scenarios)), 5.6))
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    for k, method in enumerate(methods):
+        pos = x - 0.4 + width * (k + 0.5)
+        success = [float(results[s].get(method, {}).get("episode_success", np.nan))
+                   for s in scenarios]
+        deep = [float(results[s].get(method, {}).get("deep_collisions", np.nan))
+                for s in scenarios]
+        top.bar(pos, success, width * 0.92, color=f"C{k}", label=method)
+        bottom.bar(pos, deep, width * 0.92, color=f"C{k}")
+        for px, v in zip(pos, success, strict=True):
+            if np.isfinite(v):
+                top.text(px, v + 0.02, f"{v:.2f}", ha="center", va="bottom", fontsize=6)
+    top.set_ylim(0.0, 1.15)
+    top.set_ylabel("episode success")
+    top.legend(fontsize=7, ncol=len(methods), loc="upper center")
+    bottom.set_yscale("symlog", linthresh=1.0)
+    bottom.set_ylim(bottom=0.0)
+    bottom.set_ylabel("collisions > 1 mm / episode")
+    bottom.set_xticks(x, scenarios, fontsize=8)
+    for ax in (top, bottom):
+        ax.grid(axis="y", alpha=0.3)
+    if title:
+        top.set_title(title, fontsize=9)
+    return save_png(fig, out_path)
