@@ -162,8 +162,8 @@ def test_plot_learning_curve_with_gaps(tmp_path):
 def test_package_namespace():
     names = {"plot_rollout", "plot_scenario", "plot_learning_curve", "plot_quality_curves",
              "plot_sweep_heatmap",
-             "plot_metric_bars", "plot_agent_trace", "animate_rollout", "RolloutAnimation",
-             "viewer_html", "write_viewer"}
+             "plot_metric_bars", "plot_method_comparison", "plot_agent_trace",
+             "animate_rollout", "RolloutAnimation", "viewer_html", "write_viewer"}
     assert set(jcbf.plot.__all__) == names
     assert all(callable(getattr(jcbf.plot, name)) for name in names)
     assert not hasattr(jcbf.plot, "main")  # the CLI is jcbf.cli.plot
