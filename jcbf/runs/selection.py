@@ -13,6 +13,7 @@ rotation can never delete it. ``jcbf.evaluate``, ``jcbf.export`` and the robot t
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -57,8 +58,6 @@ def play_checkpoint(net_params, policy_config: PolicyConfig, env_params: env.Env
 
 def read_selection(run_dir: str | Path) -> dict[str, Any] | None:
     """The run's selection.json, or None when the run does not select."""
-    import json
-
     path = Path(run_dir) / SELECTION_FILE
     if not path.exists():
         return None
