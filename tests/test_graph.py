@@ -202,3 +202,22 @@ def test_edges_without_obstacles_and_bad_k():
         assert err.value.field == "max_neighbours"
         assert str(err.value) == (f"max_neighbours must be None or an integer >= 1, "
                                   f"got {bad!r}")
+
+
+@settings(max_examples=20, deadline=None)
+@given(agents=points, obstacles=points,
+       radii=st.lists(st.floats(0.125, 1.0, width=32), min_size=5, max_size=5),
+       agent_mask=st.lists(st.booleans(), min_size=5, max_size=5),
+       obstacle_mask=st.lists(st.booleans(), min_size=5, max_size=5),
+       k=st.sampled_from([None, 2]), r=st.sampled_from([1, 3]))
+def test_first_receivers_edges_are_the_first_rows_of_all(agents, obstacles, radii,
+                                                         agent_mask, obstacle_mask, k, r):
+    pos, am, obs, rad, om = _graph_inputs(agents, obstacles, radii, agent_mask, obstacle_mask)
+    for build, args in ((graph.agent_edges, (pos, am, SIGMA)),
+                        (graph.obstacle_edges, (pos, am, obs, rad, om, SIGMA))):
+        whole = build(*args, max_neighbours=k)
+        first = build(*args, max_neighbours=k, num_receivers=r)
+        per_receiver = whole.mask.shape[0] // 5
+        for name in ("senders", "receivers", "mask"):
+            np.testing.assert_array_equal(getattr(first, name),
+                                          getattr(whole, name)[:r * per_receiver])

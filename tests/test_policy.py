@@ -444,3 +444,37 @@ def test_online_cbf_stochastic_samples_z():
     mean = policy.to_cbf_params(apply(NET, state, PARAMS, config=RICH).mean)
     np.testing.assert_allclose(call_policy(policy.OnlineCBF(NET, PARAMS, RICH), keys[0], state),
                                mean, rtol=1e-6)
+
+
+# --- One receiver's graph and the actor alone (what a robot runs) -------------------------
+
+own_mean = jax.jit(lambda net, state, params, config: policy.gnn.actor_mean(
+    net, policy.local_graph(state, params, config, num_receivers=1), config),
+    static_argnames="config")
+
+
+@settings(max_examples=20, deadline=None)
+@given(layout=layouts, name=st.sampled_from(["rich", "paper", "knn"]))
+def test_first_agents_graph_and_actor_alone_give_its_mean(layout, name):
+    """Agent 0's mean from its own K edges (num_receivers=1) and the actor's parameters
+    alone equals its mean from the whole graph and the whole actor-critic: one round of
+    message passing reads only the edges into a receiver. Equal to float32 round-off,
+    not bit for bit: XLA's dot of a 1-row and of an N-row matrix may sum in different
+    orders (measured: 4e-8 apart)."""
+    config, net = {"rich": (RICH, NET), "paper": (PAPER, PAPER_NET), "knn": (KNN, NET)}[name]
+    state, params = build(layout)
+    whole = np.asarray(apply(net, state, params, config=config).mean)
+    alone = np.asarray(own_mean(net, state, params, config))
+    assert alone.shape == (1, 4)
+    np.testing.assert_allclose(alone[0], whole[0], rtol=1e-5, atol=1e-6)
+
+
+def test_num_receivers_is_refused_with_tables_or_sensing_and_out_of_range():
+    from jcbf.common.errors import InputError
+    state = state_of([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], [[1.0, 1.0]] * 3,
+                     [[2.0, 2.0], [-2.0, -2.0]])
+    with pytest.raises(InputError, match="num_receivers"):
+        policy.local_graph(state, PARAMS, RICH, sensed=object(), num_receivers=1)
+    for bad in (0, 4, True, 1.0):
+        with pytest.raises(InputError, match="num_receivers"):
+            policy.local_graph(state, PARAMS, RICH, num_receivers=bad)

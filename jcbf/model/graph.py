@@ -24,19 +24,36 @@ def pairwise_offsets(a: jax.Array, b: jax.Array) -> jax.Array:
     return a[:, None, :] - b[None, :, :]
 
 
-def agent_neighbours(positions, agent_mask, sigma) -> jax.Array:
-    """[N, N] bool: entry (i, j) is True when j is a neighbour of i (never i itself)."""
+def _receiving(n: int, num_receivers: int | None) -> int:
+    """How many receivers (the first ones): all n, or a static count in [1, n]."""
+    if num_receivers is None:
+        return n
+    if isinstance(num_receivers, bool) or not isinstance(num_receivers, int) \
+            or not 1 <= num_receivers <= n:
+        raise InputError.for_field("num_receivers", f"must be None or an integer in "
+                                   f"[1, {n}], got {num_receivers!r}")
+    return num_receivers
+
+
+def agent_neighbours(positions, agent_mask, sigma, num_receivers: int | None = None
+                     ) -> jax.Array:
+    """[R, N] bool: entry (i, j) is True when j is a neighbour of i (never i itself), for
+    the first R = `num_receivers` agents (None: all N). A row is the same whatever R."""
     n = positions.shape[0]
-    dist = safe_norm(pairwise_offsets(positions, positions))
-    real_pair = agent_mask[:, None] & agent_mask[None, :]
-    return (dist <= sigma) & real_pair & ~jnp.eye(n, dtype=bool)
+    r = _receiving(n, num_receivers)
+    dist = safe_norm(pairwise_offsets(positions[:r], positions))
+    real_pair = agent_mask[:r, None] & agent_mask[None, :]
+    return (dist <= sigma) & real_pair & ~jnp.eye(r, n, dtype=bool)
 
 
 def obstacle_neighbours(positions, agent_mask, obstacles, obstacle_radii, obstacle_mask,
-                        sigma) -> jax.Array:
-    """[N, M] bool: entry (i, l) is True when obstacle l's surface is within sigma of i."""
-    surface_dist = safe_norm(pairwise_offsets(positions, obstacles)) - obstacle_radii[None, :]
-    return (surface_dist <= sigma) & agent_mask[:, None] & obstacle_mask[None, :]
+                        sigma, num_receivers: int | None = None) -> jax.Array:
+    """[R, M] bool: entry (i, l) is True when obstacle l's surface is within sigma of i,
+    for the first R = `num_receivers` agents (None: all N)."""
+    r = _receiving(positions.shape[0], num_receivers)
+    surface_dist = safe_norm(pairwise_offsets(positions[:r], obstacles)) \
+        - obstacle_radii[None, :]
+    return (surface_dist <= sigma) & agent_mask[:r, None] & obstacle_mask[None, :]
 
 
 @struct.dataclass
@@ -84,35 +101,43 @@ def _nearest(neighbours: jax.Array, distance: jax.Array, max_neighbours: int) ->
                  mask=mask.reshape(-1))
 
 
-def agent_edges(positions, agent_mask, sigma, max_neighbours: int | None = None) -> Edges:
+def agent_edges(positions, agent_mask, sigma, max_neighbours: int | None = None,
+                num_receivers: int | None = None) -> Edges:
     """Agent-agent edges j -> i under the rule of :func:`agent_neighbours`.
 
     positions [N, 2], agent_mask [N], sigma []. ``max_neighbours=None``: all N*N pairs,
     e = i*N + j (self-pairs masked). ``max_neighbours=K`` (static int): the min(K, N)
     nearest neighbours of each receiver, E = N*min(K, N), nearest first. The candidate
     ranking reads the N x N distances; everything downstream (messages) is O(N K).
+    num_receivers (static): only the edges into the first R agents (R N or R min(K, N) of
+    them, the first ones of the full list); one robot's controller uses R = 1.
     """
-    neighbours = agent_neighbours(positions, agent_mask, sigma)
+    neighbours = agent_neighbours(positions, agent_mask, sigma, num_receivers)
     if max_neighbours is None:
         return _all_pairs(neighbours)
-    distance = safe_norm(pairwise_offsets(positions, positions))
+    r = neighbours.shape[0]
+    distance = safe_norm(pairwise_offsets(positions[:r], positions))
     return _nearest(neighbours, distance, max_neighbours)
 
 
 def obstacle_edges(positions, agent_mask, obstacles, obstacle_radii, obstacle_mask, sigma,
-                   max_neighbours: int | None = None) -> Edges:
+                   max_neighbours: int | None = None, num_receivers: int | None = None
+                   ) -> Edges:
     """Obstacle-agent edges l -> i under the rule of :func:`obstacle_neighbours`.
 
     positions [N, 2], agent_mask [N], obstacles [M, 2], obstacle_radii [M],
     obstacle_mask [M], sigma []. ``max_neighbours=None``: all N*M pairs, e = i*M + l.
     ``max_neighbours=K`` (static int): the min(K, M) obstacles of each receiver whose
-    surfaces are nearest, E = N*min(K, M), nearest first.
+    surfaces are nearest, E = N*min(K, M), nearest first. num_receivers: as
+    :func:`agent_edges`.
     """
     neighbours = obstacle_neighbours(positions, agent_mask, obstacles, obstacle_radii,
-                                     obstacle_mask, sigma)
+                                     obstacle_mask, sigma, num_receivers)
     if max_neighbours is None:
         return _all_pairs(neighbours)
-    surface = safe_norm(pairwise_offsets(positions, obstacles)) - obstacle_radii[None, :]
+    r = neighbours.shape[0]
+    surface = safe_norm(pairwise_offsets(positions[:r], obstacles)) \
+        - obstacle_radii[None, :]
     return _nearest(neighbours, surface, max_neighbours)
 
 

@@ -56,7 +56,8 @@ class LocalGraph:
 
 
 def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig,
-                sensed: Sensed | None = None, tables=None) -> LocalGraph:
+                sensed: Sensed | None = None, tables=None,
+                num_receivers: int | None = None) -> LocalGraph:
     """The local graph of every agent: relative features on edges within sigma.
 
     sensed: what each agent senses (:mod:`jcbf.model.perception`): its edges and
@@ -65,7 +66,14 @@ def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig,
     :class:`jcbf.model.tables.StepTables` of a capped environment; the edges are then
     the tables' (N K_a and N K_o of them, the QP's neighbours), not recomputed; a
     config that also sets ``max_*_neighbours`` (a second cap) is refused.
+    num_receivers (static, true state only): the graph of the first R agents alone, their
+    edges, ego [R, F_ego] and node_mask [R]; the policy's outputs for them are those of
+    the whole graph (one round of message passing reads only the edges into a receiver).
+    One robot's controller uses R = 1: K edges, not (K + 1)^2.
     """
+    if num_receivers is not None and (tables is not None or sensed is not None):
+        raise InputError("local_graph: num_receivers reads the true state of an uncapped "
+                         "environment; it takes neither tables nor a perception model")
     if tables is not None and sensed is not None:
         raise InputError("local_graph: tables (capped QP rows) read the true state; a "
                          "perception model is not supported with them")
@@ -85,9 +93,11 @@ def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig,
         seen_v = lambda i, j: v[j]
         seen_o = lambda i, m: obstacles[m]
     elif sensed is None:
-        ea = graph.agent_edges(p, mask, params.sigma, config.max_agent_neighbours)
+        ea = graph.agent_edges(p, mask, params.sigma, config.max_agent_neighbours,
+                               num_receivers)
         eo = graph.obstacle_edges(p, mask, state.obstacles, ro, params.obstacle_mask,
-                                  params.sigma, config.max_obstacle_neighbours)
+                                  params.sigma, config.max_obstacle_neighbours,
+                                  num_receivers)
         seen_p = lambda i, j: p[j]
         seen_v = lambda i, j: v[j]
         seen_o = lambda i, m: state.obstacles[m]
@@ -122,12 +132,13 @@ def local_graph(state: EnvState, params: EnvParams, config: PolicyConfig,
         parts += [dist[:, None] * length, (dist - r[i] - ro[m])[:, None] * length]
     obstacle_features = jnp.where(eo.mask[:, None], jnp.concatenate(parts, axis=-1), 0.0)
 
+    r = p.shape[0] if num_receivers is None else num_receivers
     if config.ego_features:
-        to_goal = state.goals - p
+        to_goal = state.goals[:r] - p[:r]
         ego = jnp.concatenate([to_goal * length, safe_norm(to_goal)[:, None] * length,
-                               v * speed], axis=-1)
-        ego = jnp.where(mask[:, None], ego, 0.0)
+                               v[:r] * speed], axis=-1)
+        ego = jnp.where(mask[:r, None], ego, 0.0)
     else:
-        ego = jnp.zeros((p.shape[0], 0), p.dtype)
+        ego = jnp.zeros((r, 0), p.dtype)
     return LocalGraph(agent_features=agent_features, obstacle_features=obstacle_features,
-                      agent_edges=ea, obstacle_edges=eo, ego=ego, node_mask=mask)
+                      agent_edges=ea, obstacle_edges=eo, ego=ego, node_mask=mask[:r])

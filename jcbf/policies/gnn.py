@@ -218,6 +218,17 @@ def apply_graph(net_params, graph: LocalGraph,
     return ActorCritic(config).apply(net_params, graph)
 
 
+def actor_mean(net_params, graph: LocalGraph,
+               config: PolicyConfig = PolicyConfig()) -> jax.Array:
+    """mean [N, 4] of :func:`apply_graph` (bit for bit), from the actor's parameters
+    alone: neither the critic trunk nor the std head runs. What a robot needs (the mean
+    action), at half the network's cost."""
+    variables = net_params["params"]
+    h = GNNTrunk(config).apply({"params": variables["actor"]}, graph)
+    mean = nn.Dense(NUM_CBF_PARAMS).apply({"params": variables["actor_mean"]}, h)
+    return jnp.where(graph.node_mask[:, None], mean, 0.0)
+
+
 def apply(net_params, state: EnvState, env_params: EnvParams,
           config: PolicyConfig = PolicyConfig(), sensed=None, tables=None) -> PolicyOutput:
     """Policy and values for every agent of ONE environment (pure; vmap for batches).
