@@ -111,10 +111,15 @@ def test_bench_robot_quick(tmp_path, capsys):
     report = json.loads(path.read_text())
     rows = report["rows"]
     assert {(r["neighbours"], r["path"]) for r in rows} == {
-        (k, p) for k in (2, 4) for p in ("act", "act_padded", "exported")}
+        (k, p) for k in (2, 4) for p in ("act", "core", "act_padded", "exported", "serve")}
     for r in rows:
+        if r["path"] == "serve":  # a sustained rate over the same 50 observations
+            assert r["calls"] == 50 and r["serve_per_second"] * r["mean_ms"] \
+                == pytest.approx(1e3)
+            continue
         assert r["calls"] == 50 and 0 < r["p50_ms"] <= r["p99_ms"] <= r["max_ms"]
-    assert "| 4 | exported |" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "| 4 | exported |" in out and "observations/s sustained" in out
     assert bench.main(["robot", "--neighbours", "0"]) == 2
 
 

@@ -11,6 +11,7 @@ jcbf.train does, as in tests/test_robot.py: no PPO update is compiled) and a fix
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import subprocess
@@ -410,3 +411,96 @@ def test_standalone_loader_refuses_what_it_cannot_load(tmp_path, capsys):
         f"error: controller: '{tmp_path}' is not an exported controller: no schema.json"]
     assert loader.main(["a", "b"]) == 2
     assert capsys.readouterr().err.startswith("usage: python loader.py [FOLDER]")
+
+
+# -- the server under hostile input (issue 27) ---------------------------------------------
+
+
+def test_bounded_lines_skips_an_oversized_line_without_holding_it():
+    big = b"x" * (3 * loader.MAX_LINE_BYTES + 5) + b"\n"
+    stream = io.BytesIO(b'{"a": 1}\n' + big + b"tail without newline")
+    lines = list(loader.bounded_lines(stream))
+    assert lines[0] == b'{"a": 1}\n'
+    assert isinstance(lines[1], loader._Oversized) and lines[1].length == len(big)
+    assert lines[2] == b"tail without newline" and len(lines) == 3
+
+
+def test_serve_reports_an_internal_error_and_goes_on():
+    def act(data):
+        if data == {"boom": True}:
+            raise RuntimeError("a bug")
+        return {"ok": data}
+
+    out, report = io.StringIO(), io.StringIO()
+    stats = loader.serve(act, [b'{"boom": true}\n', b'{"x": 1}\n'], out, report=report)
+    replies = [json.loads(line) for line in out.getvalue().splitlines()]
+    assert replies == [{"error": "internal error: RuntimeError: a bug", "field": None},
+                       {"ok": {"x": 1}}]
+    assert (stats["lines"], stats["commands"], stats["errors"]) == (2, 1, 1)
+    assert report.getvalue().startswith("served 2 lines (1 commands, 1 errors) in ")
+
+
+@pytest.mark.parametrize("source", ["controller", "loader.py"])
+def test_serve_survives_hostile_input(source, artifacts, controllers):
+    """Every line gets one answer in order, the server exits 0 at the end of input with
+    its rate on stderr, and never prints a traceback."""
+    good = random_observation(5)
+    text = json.dumps(good)
+    nested = "[" * 100_000 + "]" * 100_000
+    hostile = [
+        ("observation", b"{\"position\": [0.0, 2.5], \"veloc"),      # partial line
+        ("observation", b"x" * 1_000_000),                           # 1 MB of junk
+        ("observation", b"[" * (loader.MAX_LINE_BYTES + 10)),         # over the limit
+        ("velocity", text.replace(json.dumps(good["velocity"]), "[NaN, 0.0]", 1).encode()),
+        ("goal", text.replace(json.dumps(good["goal"]), "[Infinity, 0.0]", 1).encode()),
+        ("radius", json.dumps({k: v for k, v in good.items() if k != "radius"}).encode()),
+        ("spin", json.dumps({**good, "spin": 1.0}).encode()),        # an extra field
+        ("neighbours[0].radius", json.dumps(
+            {**good, "neighbours": [{"position": [1.0, 1.0], "velocity": [0, 0]}]}).encode()),
+        ("observation", b"[1, 2, 3]"),                               # JSON, not an object
+        ("observation", nested.encode()),                            # nested too deep
+        ("observation", b"\xff\xfe not utf-8"),
+        ("observation", b""),                                        # a blank line
+        (None, text.encode()),                                       # and still serving
+    ]
+    folder = artifacts["online"][0]
+    command = {"controller": ["-m", "jcbf.robot", "serve", "--controller", str(folder)],
+               "loader.py": [str(folder / "loader.py")]}[source]
+    # The last line is good and ends without a newline; then stdin closes.
+    stdin = b"\n".join(line for _, line in hostile)
+    proc = subprocess.run([sys.executable, *command], input=stdin, capture_output=True,
+                          env=SUBPROCESS_ENV, timeout=300)
+    stderr = proc.stderr.decode()
+    assert proc.returncode == 0 and "Traceback" not in stderr, stderr
+    assert len(stderr.strip().splitlines()) == 1
+    assert stderr.startswith(f"served {len(hostile)} lines (1 commands, ")
+    replies = [json.loads(line) for line in proc.stdout.decode().splitlines()]
+    assert len(replies) == len(hostile)
+    for (field, _), reply in zip(hostile[:-1], replies, strict=False):
+        assert reply.get("field") == field, reply
+        assert reply["error"].count("\n") == 0 and len(reply["error"]) < 400
+    assert "longer than" in replies[2]["error"]
+    assert_same_command(replies[-1], controllers["online"].act(good).to_dict())
+
+
+def test_serve_exits_cleanly_when_the_client_stops_reading(artifacts):
+    proc = subprocess.Popen([sys.executable, "-m", "jcbf.robot", "serve", "--controller",
+                             str(artifacts["fixed"][0])], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            env=SUBPROCESS_ENV)
+    try:
+        proc.stdin.write((json.dumps(random_observation(1)) + "\n").encode())
+        proc.stdin.flush()
+        assert b"u" in proc.stdout.readline()
+        proc.stdout.close()  # the client goes away
+        try:
+            proc.stdin.write((json.dumps(random_observation(2)) + "\n").encode() * 50)
+            proc.stdin.close()
+        except BrokenPipeError:  # the server has already stopped: that is the point
+            pass
+        assert proc.wait(timeout=60) == 0
+        assert b"Traceback" not in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stderr.close()

@@ -33,6 +33,9 @@ from jcbf.robot import (
     local_params,
     pad_observation,
 )
+from jcbf.robot import core as robot_core
+from jcbf.robot.observation import fast_arrays
+from jcbf.robot.padding import observation_arrays
 
 SCENARIO = make_scenario(starts=[[-1.5, 1.5], [0.0, 1.5], [1.5, 1.5], [0.0, -1.5]],
                          goals=[[1.5, -1.5], [0.0, -1.5], [-1.5, -1.5], [0.0, 1.5]],
@@ -406,3 +409,68 @@ def test_from_run_refuses_what_is_not_a_run(tmp_path):
         with pytest.raises(InputError) as err:
             RobotController.from_run(target)
         assert err.value.field == "run_dir"
+
+
+# -- the fast path: vectorised checks, one packed buffer in and out (issue 27) ------------
+
+
+@pytest.mark.parametrize(("field", "change"), [pytest.param(f, c, id=i) for i, f, c in BAD])
+def test_fast_checks_accept_nothing_the_field_checks_refuse(field, change):
+    """Every broken observation falls through the fast checks (to the per-field checks
+    that name the field)."""
+    assert fast_arrays(change(_good())) is None
+
+
+def _random_dict(rng) -> dict:
+    def vec(scale=3.0):
+        return [float(x) for x in rng.uniform(-scale, scale, 2)]
+    return {"position": vec(), "velocity": vec(0.5), "goal": vec(), "radius": 0.15,
+            "neighbours": [{"position": vec(), "velocity": vec(0.5),
+                            "radius": float(rng.uniform(0, 0.3))}
+                           for _ in range(rng.integers(0, 6))],
+            "obstacles": [{"centre": vec(), "radius": float(rng.uniform(0, 0.8))}
+                          for _ in range(rng.integers(0, 4))]}
+
+
+def test_fast_checks_give_the_field_checks_values():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        data = _random_dict(rng)
+        fast = fast_arrays(data)
+        slow = observation_arrays(Observation.from_dict(data))
+        assert fast is not None
+        for a, b in zip(fast, slow, strict=True):
+            np.testing.assert_array_equal(np.asarray(a, np.float64).reshape(np.shape(b)), b)
+    # Valid but unusual forms (tuples, numpy numbers, integer radii) are left to the
+    # field checks, which accept them.
+    data = _random_dict(rng)
+    assert fast_arrays({**data, "radius": np.float32(0.15)}) is None
+    assert fast_arrays({**data, "neighbours": tuple(data["neighbours"])}) is None
+    assert fast_arrays({**data, "radius": 1}) is not None
+
+
+def test_packed_observation_round_trip_and_layout():
+    k, m = 3, 2
+    layout = robot_core.input_layout(k, m)
+    assert robot_core.input_size(k, m) == 7 + 6 * k + 4 * m
+    ends = [offset + int(np.prod(shape, dtype=int)) for _, offset, shape in layout]
+    assert [offset for _, offset, _ in layout[1:]] == ends[:-1]  # contiguous, in order
+    rng = np.random.default_rng(1)
+    padding = pad_observation(Observation.from_dict(_random_dict(rng)), k, m, sigma=2.0)
+    view = padding.view
+    again = robot_core.unpack_observation(robot_core.pack_observation(view), k, m, np)
+    for name, _, _ in layout:
+        np.testing.assert_array_equal(getattr(again, name), getattr(view, name))
+    assert view.neighbour_mask.dtype == bool
+
+
+def test_act_is_the_core_on_the_padded_view(small):
+    """The packed, ahead-of-time compiled call gives the jitted core's command."""
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        data = _random_dict(rng)
+        cmd = small.act(data)
+        out = jax.device_get(small.act_padded(small.pad(data).view))
+        np.testing.assert_array_equal(cmd.u, out.u)
+        np.testing.assert_array_equal(cmd.cbf_params, out.cbf_params)
+        assert cmd.solver_status == int(out.status) and cmd.delta == float(out.delta)

@@ -4,10 +4,16 @@ For each number of sensed neighbours K (slots sized to K, 4 obstacles) it times,
 call at a time (a robot's control loop: no batching, every call waits for its result):
 
 * ``act``: :meth:`jcbf.robot.RobotController.act` on a plain dict observation, the whole
-  host path (checks, padding, the jitted GNN + QP, the command back as numpy);
-* ``act_padded``: the jitted GNN + QP alone on an already padded observation;
+  host path (checks, padding into the reusable buffer, the one compiled call, the
+  command back as numpy);
+* ``core``: that compiled call alone (:meth:`~jcbf.robot.RobotController.packed_call`)
+  on an already packed observation: the GNN + QP, one transfer in and one out;
+* ``act_padded``: the jitted core on a padded observation struct (11 arrays in, 5 out);
 * ``exported``: the ``jax.export`` artifact (:mod:`jcbf.export`) through its jax-only
-  loader, ``ExportedController.act`` on the same dict.
+  loader, ``ExportedController.act`` on the same dict;
+* ``serve``: the JSON-lines server loop (:func:`jcbf.export.loader.serve`, what
+  ``python -m jcbf.robot serve`` runs) over the artifact, in-process: its sustained rate
+  in observations per second, JSON parsing and writing included (``serve_per_second``).
 
 Observations are random but valid: neighbours within sigma of the robot, at least a
 diameter apart, moving at up to u_max; the GNN is an initialised network of the default
@@ -17,6 +23,8 @@ calls (compilation) are excluded and reported apart.
 
 from __future__ import annotations
 
+import io
+import json
 import tempfile
 import time
 from collections.abc import Sequence
@@ -29,6 +37,7 @@ from jcbf.bench.timing import check_sizes, progress
 from jcbf.config import ControllerConfig, PolicyConfig
 from jcbf.export import export_controller
 from jcbf.export.loader import load as load_exported
+from jcbf.export.loader import serve
 from jcbf.model import env
 from jcbf.policies import gnn
 from jcbf.robot import RobotController
@@ -100,6 +109,9 @@ def bench_robot(neighbours: Sequence[int] = NEIGHBOURS, calls: int = CALLS,
         progress(f"robot: {k} neighbours, {calls} single calls per path ...")
         rows.append({"neighbours": k, "path": "act",
                      **time_calls(controller.act, observations)})
+        packed = [controller.pad(obs).flat for obs in observations]
+        rows.append({"neighbours": k, "path": "core",
+                     **time_calls(controller.packed_call(), packed)})
         rows.append({"neighbours": k, "path": "act_padded",
                      **time_calls(controller.act_padded, padded)})
         with tempfile.TemporaryDirectory() as folder:
@@ -107,11 +119,17 @@ def bench_robot(neighbours: Sequence[int] = NEIGHBOURS, calls: int = CALLS,
             exported = load_exported(folder)
             rows.append({"neighbours": k, "path": "exported",
                          **time_calls(exported.act, observations)})
-    goal = next((r for r in rows if r["neighbours"] == 16 and r["path"] == "act"), None)
+            lines = [json.dumps(obs).encode() + b"\n" for obs in observations]
+            stats = serve(exported.act, lines, io.StringIO())
+            rows.append({"neighbours": k, "path": "serve", "calls": stats["lines"],
+                         "mean_ms": 1e3 * stats["seconds"] / stats["lines"],
+                         "serve_per_second": stats["lines_per_second"]})
+    at_goal = {r["path"]: r for r in rows if r["neighbours"] == 16}
+    met = lambda path: None if path not in at_goal else at_goal[path]["p99_ms"] < GOAL_P99_MS
     return {"benchmark": "robot", "obstacles": OBSTACLES, "calls": calls,
             "policy_config": {"hidden": policy_config.hidden}, "rows": rows,
             "goal": {"p99_ms_below": GOAL_P99_MS, "at_neighbours": 16,
-                     "met": None if goal is None else goal["p99_ms"] < GOAL_P99_MS}}
+                     "met": met("act"), "exported_met": met("exported")}}
 
 
 def robot_table(report: dict) -> str:
@@ -119,12 +137,18 @@ def robot_table(report: dict) -> str:
     lines = ["| sensed neighbours | path | p50 (ms) | p99 (ms) | mean (ms) | max (ms) | "
              "first call (ms) |", "|---|---|---|---|---|---|---|"]
     for r in report["rows"]:
+        if r["path"] == "serve":
+            lines.append(f"| {r['neighbours']} | serve | {r['serve_per_second']:.0f} "
+                         f"observations/s sustained (mean {r['mean_ms']:.3f} ms each) "
+                         f"| | | | |")
+            continue
         lines.append(f"| {r['neighbours']} | {r['path']} | {r['p50_ms']:.3f} | "
                      f"{r['p99_ms']:.3f} | {r['mean_ms']:.3f} | {r['max_ms']:.2f} | "
                      f"{r['first_call_ms']:.0f} |")
     goal = report["goal"]
-    if goal["met"] is not None:
-        lines.append(f"\ngoal: act p99 < {goal['p99_ms_below']:g} ms at "
-                     f"{goal['at_neighbours']} neighbours: "
-                     f"{'met' if goal['met'] else 'not met'}")
+    for key, path in (("met", "act"), ("exported_met", "exported")):
+        if goal.get(key) is not None:
+            lines.append(f"\ngoal: {path} p99 < {goal['p99_ms_below']:g} ms at "
+                         f"{goal['at_neighbours']} neighbours: "
+                         f"{'met' if goal[key] else 'not met'}")
     return "\n".join(lines)

@@ -11,8 +11,11 @@ reads one JSON observation per line on stdin (the schema of
 flushed (:meth:`jcbf.robot.Command.to_dict`'s keys). ``--controller`` runs an exported
 artifact through :mod:`jcbf.export.loader`; ``--checkpoint`` runs
 :class:`jcbf.robot.RobotController` in-process. A bad line (not JSON, a bad field) gets
-``{"error": "...", "field": "..."}`` and the server goes on; end of input ends it with exit
-status 0. A controller that cannot be loaded is the usual one-line error, exit status 2.
+``{"error": "...", "field": "..."}`` and the server goes on (a line over
+:data:`jcbf.export.loader.MAX_LINE_BYTES` is skipped unread; an unexpected error is an
+``internal error`` line, never a traceback); end of input, or the client closing stdout,
+ends it with exit status 0 and one line on stderr: lines served and the sustained rate.
+A controller that cannot be loaded is the usual one-line error, exit status 2.
 """
 
 from __future__ import annotations
@@ -67,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     act = _act(args)
     # Both kinds of bad observation (the loader's checks, jcbf.robot.Observation's) become
-    # error lines; anything else is a bug and ends the server with its traceback.
-    loader.serve(act, sys.stdin.buffer, sys.stdout, errors=(loader.InputError, InputError))
+    # error lines; anything else is reported as an internal error line and serving goes
+    # on (a robot's server must not die on one message). The sustained rate goes to stderr.
+    loader.serve(act, loader.bounded_lines(sys.stdin.buffer), sys.stdout,
+                 errors=(loader.InputError, InputError), report=sys.stderr)
     return 0

@@ -7,10 +7,13 @@
       schema.json      inputs, outputs, units, status codes, sizes, padding rule, provenance
       loader.py        a copy of jcbf/export/loader.py (jax + numpy only)
 
-The exported function is :func:`jcbf.robot.core.online_command` (or ``fixed_command``) of
-the controller, as a function of the 11 padded observation arrays in the order of
-:class:`jcbf.robot.PaddedObservation` (:data:`INPUTS`), returning ``(u, cbf_params,
-status, delta, reached)`` (:data:`OUTPUTS`). The network weights, the fixed CBF
+The exported function is :func:`jcbf.robot.core.packed_command` of the controller's
+command (:func:`jcbf.robot.core.online_command` or ``fixed_command``), the very function
+:meth:`jcbf.robot.RobotController.act` calls: one float32 vector in, the 11 padded
+observation arrays of :data:`INPUTS` laid out at the offsets the schema gives
+(``inputs[i].offset``; masks as 1.0 / 0.0), and one float32 vector [9] out, ``(u,
+cbf_params, status, delta, reached)`` of :data:`OUTPUTS` at their offsets. So a robot
+makes one call with one transfer each way. The network weights, the fixed CBF
 parameters and the model's constants are closed over, so they are baked into the
 program as constants: the artifact has nothing else to load.
 """
@@ -101,22 +104,18 @@ def parse_platforms(value: str | Sequence[str]) -> tuple[str, ...]:
 
 
 def command_function(controller: RobotController):
-    """``fn(*inputs) -> (u, cbf_params, status, delta, reached)`` of `controller`, inputs
-    as :data:`INPUTS`, its weights and constants closed over (pure; jit or export it)."""
+    """``fn(flat [7 + 6K + 4M] float32) -> [9] float32`` of `controller`
+    (:func:`jcbf.robot.core.packed_command`), its weights and constants closed over
+    (pure; jit or export it)."""
     base = controller.base_params
     if controller.net_params is None:
         theta = np.asarray(controller.fixed_cbf_params, np.float32)
-        run = lambda obs: core.fixed_command(theta, obs, base)
+        run = lambda obs, base: core.fixed_command(theta, obs, base)
     else:
         # Host copies, so that the weights become constants of the exported program.
         net, config = jax.device_get(controller.net_params), controller.policy_config
-        run = lambda obs: core.online_command(net, obs, base, config)
-
-    def fn(*arrays):
-        out = run(core.PaddedObservation(*arrays))
-        return out.u, out.cbf_params, out.status, out.delta, out.reached
-
-    return fn
+        run = lambda obs, base: core.online_command(net, obs, base, config)
+    return lambda flat: core.packed_command(run, flat, base)
 
 
 def _export(fn, platforms: tuple[str, ...], avals):
@@ -151,8 +150,10 @@ def schema_of(controller: RobotController, platforms: Sequence[str],
               failed: dict[str, str], exported) -> dict[str, Any]:
     """The schema.json content of an artifact of `controller` (see the module docstring)."""
     k, m = controller.max_neighbours, controller.max_obstacles
+    offsets = {name: offset for name, offset, _ in
+               (*core.input_layout(k, m), *core.OUTPUT_LAYOUT)}
     spec = lambda rows: [{"name": name, "shape": list(_shape(shape, k, m)), "dtype": dtype,
-                          "unit": unit, "meaning": meaning}
+                          "offset": offsets[name], "unit": unit, "meaning": meaning}
                          for name, shape, dtype, unit, meaning in rows]
     config = controller.controller_config
     return {
@@ -171,6 +172,10 @@ def schema_of(controller: RobotController, platforms: Sequence[str],
         "sigma": float(config.sigma), "goal_tol": float(config.goal_tol),
         "u_max": float(config.u_max), "dt": float(config.dt),
         "same_position": SAME_POSITION,
+        # One float32 vector each way; each field at its offset, row-major; bool fields
+        # (masks, reached) as 1.0 / 0.0 and the int status exactly, in float32.
+        "input": {"dtype": "float32", "size": core.input_size(k, m)},
+        "output": {"dtype": "float32", "size": core.OUTPUT_SIZE},
         "inputs": spec(INPUTS), "outputs": spec(OUTPUTS),
         "cbf_param_names": list(CBF_PARAM_NAMES),
         # The outputs beyond the gains its policy declares (jcbf.model.cbf_params).
@@ -207,8 +212,7 @@ def export_controller(controller: RobotController, out_dir: str | Path,
         raise InputError.for_field("out", f"'{out_dir}' exists and is not a folder",
                                    sep=": ")
     k, m = controller.max_neighbours, controller.max_obstacles
-    avals = [jax.ShapeDtypeStruct(_shape(shape, k, m), jnp.dtype(dtype))
-             for _, shape, dtype, _, _ in INPUTS]
+    avals = [jax.ShapeDtypeStruct((core.input_size(k, m),), jnp.float32)]
     exported, failed = export_function(command_function(controller), avals, platforms)
     schema = schema_of(controller, exported.platforms, failed, exported)
     blob = bytes(exported.serialize())

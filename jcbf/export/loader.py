@@ -20,6 +20,12 @@ or as a server of JSON lines, one observation in, one command out::
 
     python controller/loader.py [FOLDER] < observations.jsonl
 
+The server answers every line, in order: a command, or ``{"error": ..., "field": ...}``
+for a line that is not JSON, is longer than ``MAX_LINE_BYTES``, or is not a valid
+observation (NaN, Inf, a missing or unknown field, ...); it never stops on a line. At
+the end of input (or when the client closes its end) it exits 0 after one line on
+stderr with its sustained rate (lines per second).
+
 The observation is the JSON of ``jcbf.robot.Observation.from_dict`` and is checked the
 same way (errors name the field, ``neighbours[2].position``); it is padded into the
 artifact's K neighbour and M obstacle slots by the rule of ``jcbf/robot/padding.py``
@@ -33,7 +39,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
+import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
@@ -44,7 +52,7 @@ import numpy as np
 SCHEMA_FILE = "schema.json"
 FUNCTION_FILE = "controller.jax"
 FORMAT = "jcbf-exported-controller"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: one packed float32 vector in and out
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 _TOP_KEYS = ("position", "velocity", "goal", "radius", "neighbours", "obstacles")
@@ -234,13 +242,43 @@ class ExportedController:
             self.max_neighbours = int(schema["max_neighbours"])
             self.max_obstacles = int(schema["max_obstacles"])
             self.sigma = float(schema["sigma"])
-            self._inputs = [(spec["name"], tuple(spec["shape"]), np.dtype(spec["dtype"]))
-                            for spec in schema["inputs"]]
+            self._inputs = [(spec["name"], tuple(spec["shape"]), np.dtype(spec["dtype"]),
+                             int(spec["offset"])) for spec in schema["inputs"]]
+            self._outputs = [(spec["name"], tuple(spec["shape"]), np.dtype(spec["dtype"]),
+                              int(spec["offset"])) for spec in schema["outputs"]]
+            # The packed input, reused call after call (each call waits for its result).
+            self._buffer = np.zeros(int(schema["input"]["size"]), np.float32)
         except (KeyError, TypeError, ValueError) as err:
             raise where(f"has a malformed {SCHEMA_FILE}: {type(err).__name__}: {err}") \
                 from None
         # One compile per process, on the first call (Exported.call alone re-traces).
         self._call = jax.jit(exported.call)
+
+    def pack(self, inputs: Mapping[str, Any]) -> np.ndarray:
+        """The packed float32 input of padded inputs by name (shapes and dtypes of
+        ``schema["inputs"]``; checked, errors naming the input), in the reusable buffer."""
+        for name, shape, dtype, offset in self._inputs:
+            if name not in inputs:
+                raise InputError(name, "is missing")
+            arr = np.asarray(inputs[name])
+            if arr.shape != shape:
+                raise InputError(name, f"must have shape {list(shape)}, got {list(arr.shape)}")
+            if dtype.kind == "f" and not np.all(np.isfinite(arr)):
+                raise InputError(name, "must be finite")
+            size = int(np.prod(shape, dtype=int))
+            self._buffer[offset:offset + size] = arr.reshape(-1)
+        return self._buffer
+
+    def unpack(self, flat: Any) -> dict[str, np.ndarray]:
+        """The outputs by name (u [2], cbf_params [4], status [], delta [], reached []) of
+        a packed output."""
+        flat = np.asarray(flat)
+        out = {}
+        for name, shape, dtype, offset in self._outputs:
+            size = int(np.prod(shape, dtype=int))
+            value = flat[offset:offset + size].reshape(shape)
+            out[name] = (value > 0.5) if dtype.kind == "b" else value.astype(dtype)
+        return out
 
     def pad(self, observation: Any) -> tuple[dict[str, np.ndarray], bool]:
         """(the padded inputs by name, truncated) of a plain-dict observation; InputError
@@ -254,19 +292,7 @@ class ExportedController:
         """The raw outputs (u [2], cbf_params [4], status [], delta [], reached []) of
         padded inputs by name (shapes and dtypes of ``schema["inputs"]``; checked, errors
         naming the input)."""
-        args = []
-        for name, shape, dtype in self._inputs:
-            if name not in inputs:
-                raise InputError(name, "is missing")
-            arr = np.asarray(inputs[name])
-            if arr.shape != shape:
-                raise InputError(name, f"must have shape {list(shape)}, got {list(arr.shape)}")
-            if dtype.kind == "f" and not np.all(np.isfinite(arr)):
-                raise InputError(name, "must be finite")
-            args.append(arr.astype(dtype, copy=False))
-        out = jax.device_get(self._call(*args))
-        return {spec["name"]: np.asarray(value)
-                for spec, value in zip(self.schema["outputs"], out, strict=True)}
+        return self.unpack(self._call(self.pack(inputs)))
 
     def act(self, observation: Any) -> dict[str, Any]:
         """The command for a plain-dict observation, as ``jcbf.robot.Command.to_dict``:
@@ -291,25 +317,100 @@ def load(folder: str | Path) -> ExportedController:
 # -- JSON lines ----------------------------------------------------------------------------
 
 
+# A line longer than this (bytes) is answered with an error and skipped, never parsed:
+# an observation with hundreds of neighbours is ~100 kB, so 1 MiB is far beyond any real
+# one, and a bounded read keeps a runaway client from exhausting the robot's memory.
+MAX_LINE_BYTES = 1 << 20
+
+
+class _Oversized:
+    """A line that exceeded MAX_LINE_BYTES (its length in bytes, at least)."""
+
+    def __init__(self, length: int):
+        self.length = length
+
+
+def bounded_lines(stream: IO[bytes], limit: int = MAX_LINE_BYTES) -> Iterable:
+    """The lines of a binary stream, each at most `limit` bytes; a longer line is read
+    to its end in chunks (never held whole) and yielded as an :class:`_Oversized`. The
+    last line may lack its newline (a client that closed mid-line)."""
+    while True:
+        line = stream.readline(limit + 1)
+        if not line:
+            return
+        if len(line) <= limit or line.endswith(b"\n"):
+            yield line
+            continue
+        length = len(line)
+        while line and not line.endswith(b"\n"):
+            line = stream.readline(limit)
+            length += len(line)
+        yield _Oversized(length)
+
+
+def _answer(act: Callable[[Any], Mapping[str, Any]], line: Any,
+            errors: tuple[type[BaseException], ...]) -> tuple[Mapping[str, Any], bool]:
+    """(the reply to one line, whether it is a command)."""
+    if isinstance(line, _Oversized):
+        return {"error": f"observation is longer than {MAX_LINE_BYTES} bytes "
+                f"({line.length}); it was skipped", "field": "observation"}, False
+    try:
+        data = json.loads(line)
+    except (ValueError, RecursionError) as err:  # not JSON, not UTF-8, nested too deep
+        return {"error": f"observation is not valid JSON ({str(err)[:200]})",
+                "field": "observation"}, False
+    try:
+        return act(data), True
+    except errors as err:
+        return {"error": str(err), "field": getattr(err, "field", None)}, False
+    except Exception as err:  # a robot's server must not die on one line: report it
+        return {"error": f"internal error: {type(err).__name__}: {str(err)[:200]}",
+                "field": None}, False
+
+
+def _silence(out: IO[str]) -> None:
+    """Point a closed pipe's file descriptor at /dev/null, so that the interpreter's
+    final flush of `out` does not print an 'Exception ignored' traceback."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, out.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # not a real file: nothing to flush
+        pass
+
+
 def serve(act: Callable[[Any], Mapping[str, Any]], lines: Iterable[bytes | str],
-          out: IO[str], errors: tuple[type[BaseException], ...] = (InputError,)) -> None:
-    """For each line of `lines`, one JSON line on `out` (flushed): ``act(observation)``,
-    or ``{"error": message, "field": name}`` when the line is not JSON or `act` raises
-    one of `errors` (a bad observation). Every line gets exactly one answer, so a client
-    can pair them; the loop ends at the end of `lines`."""
-    for line in lines:
-        try:
-            data = json.loads(line)
-        except ValueError as err:  # JSONDecodeError, or bytes that are not UTF-8
-            reply: Mapping[str, Any] = {"error": f"observation is not valid JSON ({err})",
-                                        "field": "observation"}
-        else:
-            try:
-                reply = act(data)
-            except errors as err:
-                reply = {"error": str(err), "field": getattr(err, "field", None)}
-        out.write(json.dumps(reply) + "\n")
-        out.flush()
+          out: IO[str], errors: tuple[type[BaseException], ...] = (InputError,),
+          report: IO[str] | None = None) -> dict[str, float]:
+    """For each line of `lines` (e.g. :func:`bounded_lines`), one JSON line on `out`
+    (flushed): ``act(observation)``, or ``{"error": message, "field": name}`` when the
+    line is too long, not JSON, or `act` raises (one of `errors`: a bad observation;
+    anything else is reported as an internal error and the loop goes on). Every line
+    gets exactly one answer, so a client can pair them; the loop ends at the end of
+    `lines` or when `out` is closed (a broken pipe). Returns, and writes one line on
+    `report` if given, the sustained rate: lines, commands, errors, seconds and
+    lines per second, from the first line read to the last answer written."""
+    served = commands = 0
+    start = None
+    try:
+        for line in lines:
+            if start is None:
+                start = time.perf_counter()
+            reply, ok = _answer(act, line, errors)
+            out.write(json.dumps(reply) + "\n")
+            out.flush()
+            served += 1
+            commands += ok
+    except BrokenPipeError:  # the client went away: stop serving, quietly
+        _silence(out)
+    seconds = 0.0 if start is None else time.perf_counter() - start
+    stats = {"lines": served, "commands": commands, "errors": served - commands,
+             "seconds": seconds, "lines_per_second": served / seconds if seconds else 0.0}
+    if report is not None:
+        report.write(f"served {served} lines ({commands} commands, {served - commands} "
+                     f"errors) in {seconds:.3f} s: {stats['lines_per_second']:.0f} lines/s\n")
+        report.flush()
+    return stats
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -325,7 +426,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    serve(controller.act, sys.stdin.buffer, sys.stdout)
+    serve(controller.act, bounded_lines(sys.stdin.buffer), sys.stdout, report=sys.stderr)
     return 0
 
 

@@ -8,10 +8,13 @@
                     "radius": 0.15, "neighbours": [...], "obstacles": [...]})
     cmd.u, cmd.cbf_params, cmd.status, cmd.delta, cmd.truncated
 
-:meth:`RobotController.act` checks the observation (:class:`~jcbf.robot.observation.
-Observation`), pads it on the host (:func:`~jcbf.robot.padding.pad_observation`) and runs
-one jitted call of :mod:`jcbf.robot.core`, which compiles once per controller shape
-(capacities, policy config, solver) and process: controllers of the same shape share it.
+:meth:`RobotController.act` checks the observation (a plain dict with vectorised checks,
+:func:`~jcbf.robot.observation.fast_arrays`; anything else, or a dict that fails them,
+through :class:`~jcbf.robot.observation.Observation`, whose errors name the field), pads
+it on the host into the controller's own reusable float32 buffer
+(:func:`~jcbf.robot.padding.pad_arrays`), and makes one call of the compiled command of
+:mod:`jcbf.robot.core`: one transfer in (the packed observation), one out (the packed
+command). The command is compiled once per controller, ahead of time, on its first call.
 """
 
 from __future__ import annotations
@@ -30,8 +33,8 @@ from jcbf.config import CBF_PARAM_NAMES, ControllerConfig, PolicyConfig
 from jcbf.model import qp
 from jcbf.policies import fixed_cbf_params
 from jcbf.robot import core
-from jcbf.robot.observation import Observation
-from jcbf.robot.padding import Padding, pad_observation
+from jcbf.robot.observation import Observation, fast_arrays
+from jcbf.robot.padding import Padding, observation_arrays, pad_arrays
 
 # Default slots when neither the caller nor the policy says more (the paper's scenarios
 # have at most 3 other robots and 8 obstacles; a slot costs one masked QP row and one GNN
@@ -198,16 +201,44 @@ class RobotController:
         self.max_obstacles = max_obstacles
         self.base_params = core.local_params(controller_config, max_neighbours,
                                              max_obstacles)
+        # The packed input, reused call after call (a call waits for its result, so the
+        # buffer is free again when the next observation is padded into it).
+        self._buffer = np.zeros(core.input_size(max_neighbours, max_obstacles), np.float32)
+        self._packed_call = None
 
-    def pad(self, observation: Observation | Mapping[str, Any]) -> Padding:
-        """The checked observation in this controller's slots (host numpy)."""
-        if isinstance(observation, Mapping):
-            observation = Observation.from_dict(observation)
-        elif not isinstance(observation, Observation):
-            raise InputError.for_field("observation", f"must be an Observation or a dict, "
-                                       f"got {type(observation).__name__}")
-        return pad_observation(observation, self.max_neighbours, self.max_obstacles,
-                               self.controller_config.sigma)
+    def _command_fn(self):
+        """``(obs, base) -> RobotOutput`` of this controller (weights closed over)."""
+        if self.net_params is None:
+            theta = self.fixed_cbf_params
+            return lambda obs, base: core.fixed_command(theta, obs, base)
+        net_params, config = self.net_params, self.policy_config
+        return lambda obs, base: core.online_command(net_params, obs, base, config)
+
+    def packed_call(self):
+        """The compiled ``flat [7 + 6K + 4M] float32 -> [9] float32`` command
+        (:func:`jcbf.robot.core.packed_command`), compiled ahead of time on first use."""
+        if self._packed_call is None:
+            # The weights and the model's constants are closed over (constants of the
+            # program), so a call passes one array: nothing else to flatten or transfer.
+            command_fn, base = self._command_fn(), self.base_params
+            fn = jax.jit(lambda flat: core.packed_command(command_fn, flat, base))
+            self._packed_call = fn.lower(self._buffer).compile()
+        return self._packed_call
+
+    def pad(self, observation: Observation | Mapping[str, Any],
+            out: np.ndarray | None = None) -> Padding:
+        """The checked observation in this controller's slots (host numpy), written into
+        `out` (a float32 buffer of :func:`jcbf.robot.core.input_size`) or a new one."""
+        arrays = fast_arrays(observation)
+        if arrays is None:
+            if isinstance(observation, Mapping):
+                observation = Observation.from_dict(observation)
+            elif not isinstance(observation, Observation):
+                raise InputError.for_field("observation", f"must be an Observation or a "
+                                           f"dict, got {type(observation).__name__}")
+            arrays = observation_arrays(observation)
+        return pad_arrays(*arrays, self.max_neighbours, self.max_obstacles,
+                          self.controller_config.sigma, out)
 
     def act_padded(self, view: core.PaddedObservation) -> core.RobotOutput:
         """The jitted core on an already padded observation (device arrays out)."""
@@ -218,11 +249,12 @@ class RobotController:
 
     def act(self, observation: Observation | Mapping[str, Any]) -> Command:
         """The command for one observation (an Observation, or a dict as parsed from
-        JSON). A bad observation raises InputError naming the field."""
-        padding = self.pad(observation)
-        out = jax.device_get(self.act_padded(padding.view))
-        code = int(out.status)
-        return Command(u=np.asarray(out.u), cbf_params=np.asarray(out.cbf_params),
-                       status="reached" if bool(out.reached) else qp.STATUS_NAMES[code],
-                       solver_status=code, delta=float(out.delta),
+        JSON). A bad observation raises InputError naming the field. One device call,
+        one transfer in and one out (module docstring)."""
+        padding = self.pad(observation, self._buffer)
+        out = core.unpack_output(self.packed_call()(padding.flat))
+        code = out["status"]
+        return Command(u=out["u"], cbf_params=out["cbf_params"],
+                       status="reached" if out["reached"] else qp.STATUS_NAMES[code],
+                       solver_status=code, delta=out["delta"],
                        truncated=padding.truncated)

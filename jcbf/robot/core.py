@@ -16,10 +16,18 @@ Why this is what the batched environment computes for agent i: everything agent 
 computes depends only on itself and its neighbours within sigma, bit for bit (README,
 Layout; ``tests/test_controller.py``, ``tests/test_policy.py``), and the local
 environment holds exactly those, with the velocity neighbour model's v_j = the
-neighbours' last velocities. Only the robot's own QP is solved; the GNN still runs over
-the whole local graph (C + 1 nodes), of which agent 0's output is used.
-``tests/test_robot.py`` checks the equivalence against the
+neighbours' last velocities. Only the robot's own work is done: its graph alone (its C
+agent and Co obstacle edges, ``local_graph(..., num_receivers=1)``, not the (C + 1)^2 of
+the whole local environment), the actor alone (:func:`jcbf.policies.gnn.actor_mean`; no
+critic), and its own QP. ``tests/test_robot.py`` checks the equivalence against the
 batched environment to 1e-6.
+
+**One buffer in, one out.** A robot calls the controller once per control step, so the
+cost of a call is dominated by fixed per-call work: argument handling and host/device
+transfers, one per array. :func:`pack_observation` lays a PaddedObservation out as one
+float32 vector (:func:`input_layout`) and :func:`pack_output` the RobotOutput as another
+(:data:`OUTPUT_LAYOUT`), so that :func:`packed_command` is one call with one transfer in
+and one out; :class:`jcbf.robot.RobotController` and the exported artifact both call it.
 
 :func:`agent_views` goes the other way, from an environment state to every agent's
 padded observation, so that ``jax.vmap`` of a command function over it is the batched
@@ -37,7 +45,10 @@ from jcbf.config import ControllerConfig, PolicyConfig
 from jcbf.model import env
 from jcbf.model.cbf_params import as_cbf_params
 from jcbf.model.controller import first_agent_controls
-from jcbf.policies import FixedCBF, OnlineCBF
+from jcbf.policies import FixedCBF
+from jcbf.policies.distribution import to_cbf_params
+from jcbf.policies.features import local_graph
+from jcbf.policies.gnn import actor_mean
 from jcbf.scenarios import Scenario
 
 # The policies' key argument; neither FixedCBF nor a deterministic OnlineCBF reads it.
@@ -128,33 +139,111 @@ def local_env(obs: PaddedObservation, base: env.EnvParams
     return state, params
 
 
-def command(policy_of, obs: PaddedObservation, base: env.EnvParams) -> RobotOutput:
-    """The robot's command, with ``policy_of(local_params) -> policy``, a jcbf.policies
-    policy ``(key, state) -> cbf_params [N, 4]`` of the local environment."""
+def command(own_params_of, obs: PaddedObservation, base: env.EnvParams) -> RobotOutput:
+    """The robot's command, with ``own_params_of(state, params) -> theta [4]``, the
+    robot's CBF parameters in its local environment (state, params)."""
     state, params = local_env(obs, base)
-    theta = as_cbf_params(policy_of(params)(_UNUSED_KEY, state))
+    own = jnp.asarray(own_params_of(state, params), jnp.float32)
+    # Each agent's QP reads only its own gains (jcbf.model.cbf.agent_qp), and only agent
+    # 0's is solved: the others' rows get the robot's gains as placeholders.
+    theta = as_cbf_params(jnp.broadcast_to(own, (params.num_agents, own.shape[-1])))
     controls = first_agent_controls(state, theta, params)
-    return RobotOutput(u=controls.u[0], cbf_params=theta.to_array()[0],
-                       status=controls.status[0],
+    return RobotOutput(u=controls.u[0], cbf_params=own, status=controls.status[0],
                        delta=controls.delta[0], reached=state.reached[0])
 
 
 def fixed_command(cbf_params: jax.Array, obs: PaddedObservation, base: env.EnvParams
                   ) -> RobotOutput:
     """The command under a fixed CBF, cbf_params [4] (pure; jit or vmap it)."""
-    return command(lambda params: FixedCBF(jnp.asarray(cbf_params, jnp.float32)), obs, base)
+    fixed = FixedCBF(jnp.asarray(cbf_params, jnp.float32))
+    return command(lambda state, params: fixed(_UNUSED_KEY, state)[0], obs, base)
 
 
 def online_command(net_params, obs: PaddedObservation, base: env.EnvParams,
                    config: PolicyConfig = PolicyConfig()) -> RobotOutput:
     """The command under the GNN policy's mean CBF parameters (pure; jit it with `config`
-    static, or vmap it)."""
-    return command(lambda params: OnlineCBF(net_params, params, config, deterministic=True),
-                   obs, base)
+    static, or vmap it): the actor on the robot's own graph (module docstring)."""
+    def own_params(state, params):
+        graph = local_graph(state, params, config, num_receivers=1)
+        return to_cbf_params(actor_mean(net_params, graph, config))[0]
+    return command(own_params, obs, base)
 
 
 jit_fixed_command = jax.jit(fixed_command)
 jit_online_command = jax.jit(online_command, static_argnames="config")
+
+
+# ---- one buffer in, one out --------------------------------------------------------
+
+def input_layout(max_neighbours: int, max_obstacles: int
+                 ) -> tuple[tuple[str, int, tuple[int, ...]], ...]:
+    """(field, offset, shape) of each PaddedObservation field in the packed float32
+    input, in field order; masks are stored as 1.0 (occupied) / 0.0 (empty)."""
+    k, m = max_neighbours, max_obstacles
+    shapes = (("position", (2,)), ("velocity", (2,)), ("goal", (2,)), ("radius", ()),
+              ("neighbour_positions", (k, 2)), ("neighbour_velocities", (k, 2)),
+              ("neighbour_radii", (k,)), ("neighbour_mask", (k,)),
+              ("obstacle_centres", (m, 2)), ("obstacle_radii", (m,)),
+              ("obstacle_mask", (m,)))
+    layout, offset = [], 0
+    for name, shape in shapes:
+        layout.append((name, offset, shape))
+        offset += int(np.prod(shape, dtype=int))
+    return tuple(layout)
+
+
+def input_size(max_neighbours: int, max_obstacles: int) -> int:
+    """Length of the packed input: 7 + 6 K + 4 M."""
+    name, offset, shape = input_layout(max_neighbours, max_obstacles)[-1]
+    return offset + int(np.prod(shape, dtype=int))
+
+
+# (field, offset, shape) of the packed float32 output; status and reached are exact
+# small integers in float32 (status codes < 2^24, reached 0 or 1).
+OUTPUT_LAYOUT = (("u", 0, (2,)), ("cbf_params", 2, (4,)), ("status", 6, ()),
+                 ("delta", 7, ()), ("reached", 8, ()))
+OUTPUT_SIZE = 9
+
+
+def pack_observation(obs: PaddedObservation, xp=np) -> jax.Array:
+    """[7 + 6K + 4M] float32: `obs` in :func:`input_layout` order (xp: numpy or jnp)."""
+    parts = [xp.asarray(getattr(obs, name), xp.float32).reshape(-1)
+             for name, _, _ in input_layout(obs.max_neighbours, obs.max_obstacles)]
+    return xp.concatenate(parts)
+
+
+def unpack_observation(flat: jax.Array, max_neighbours: int, max_obstacles: int,
+                       xp=jnp) -> PaddedObservation:
+    """The PaddedObservation of a packed input [7 + 6K + 4M] (xp: jnp or numpy)."""
+    fields = {}
+    for name, offset, shape in input_layout(max_neighbours, max_obstacles):
+        size = int(np.prod(shape, dtype=int))
+        value = flat[offset:offset + size].reshape(shape)
+        fields[name] = value > 0.5 if name.endswith("_mask") else value
+    return PaddedObservation(**fields)
+
+
+def pack_output(out: RobotOutput) -> jax.Array:
+    """[9] float32: u, cbf_params, status, delta, reached (:data:`OUTPUT_LAYOUT`)."""
+    return jnp.concatenate([out.u.astype(jnp.float32), out.cbf_params.astype(jnp.float32),
+                            jnp.stack([out.status.astype(jnp.float32),
+                                       out.delta.astype(jnp.float32),
+                                       out.reached.astype(jnp.float32)])])
+
+
+def unpack_output(flat) -> dict[str, np.ndarray]:
+    """Host numpy fields of a packed output [9]: u [2], cbf_params [4], status (int),
+    delta (float), reached (bool)."""
+    flat = np.asarray(flat)
+    return {"u": flat[0:2], "cbf_params": flat[2:6], "status": int(flat[6]),
+            "delta": float(flat[7]), "reached": bool(flat[8] > 0.5)}
+
+
+def packed_command(command_fn, flat: jax.Array, base: env.EnvParams) -> jax.Array:
+    """``command_fn(obs, base) -> RobotOutput`` on a packed input, packed output [9];
+    the sizes K, M are read from `base` (static)."""
+    obs = unpack_observation(flat, base.num_agents - 1, base.num_obstacles)
+    return pack_output(command_fn(obs, base))
 
 
 def agent_views(state: env.EnvState, params: env.EnvParams) -> PaddedObservation:

@@ -201,3 +201,65 @@ class Observation:
                 "goal": self.goal.tolist(), "radius": self.radius,
                 "neighbours": [n.to_dict() for n in self.neighbours],
                 "obstacles": [o.to_dict() for o in self.obstacles]}
+
+
+_NUMBER_TYPES = (int, float)
+_ITEM_KEYS = {"neighbours": frozenset(_NEIGHBOUR_KEYS), "obstacles": frozenset(_OBSTACLE_KEYS)}
+
+
+def _finite_float32(values: np.ndarray) -> bool:
+    return bool(np.isfinite(values).all() and (np.abs(values) <= _FLOAT32_MAX).all())
+
+
+def fast_arrays(data: Any) -> tuple | None:
+    """The arrays of a plain observation dict (as parsed from JSON), checked with a few
+    vectorised tests instead of per-field Python: (position, velocity, goal [2],
+    radius, neighbour positions, velocities [n, 2], radii [n], obstacle centres [m, 2],
+    radii [m]), float64.
+
+    None when the dict is not plainly valid; the caller then builds an
+    :class:`Observation`, whose per-field checks raise the error naming the field (or
+    accept an unusual but valid form, e.g. numpy arrays or tuples). So this accepts only
+    what Observation accepts, with the same values; ``tests/test_robot.py`` checks both
+    directions on random and broken observations.
+    """
+    if type(data) is not dict or not data.keys() <= set(_TOP_KEYS) \
+            or not all(key in data for key in _REQUIRED_TOP):
+        return None
+    radius = data["radius"]
+    if type(radius) not in _NUMBER_TYPES:
+        return None
+    items = {}
+    for kind in ("neighbours", "obstacles"):
+        listed = data.get(kind, [])
+        if type(listed) is not list:
+            return None
+        keys = _ITEM_KEYS[kind]
+        if not all(type(item) is dict and item.keys() == keys for item in listed):
+            return None
+        items[kind] = listed
+    neighbours, obstacles = items["neighbours"], items["obstacles"]
+    n_rad = [item["radius"] for item in neighbours]
+    o_rad = [item["radius"] for item in obstacles]
+    if not all(type(r) in _NUMBER_TYPES for r in n_rad) \
+            or not all(type(r) in _NUMBER_TYPES for r in o_rad):
+        return None
+    try:
+        own = np.array([data["position"], data["velocity"], data["goal"]], np.float64)
+        n_vec = np.array([[item["position"], item["velocity"]] for item in neighbours],
+                         np.float64).reshape(len(neighbours), 2, 2)
+        o_pos = np.array([item["centre"] for item in obstacles],
+                         np.float64).reshape(len(obstacles), 2)
+    except (TypeError, ValueError):
+        return None
+    if own.shape != (3, 2):
+        return None
+    radii = np.array([radius, *n_rad, *o_rad], np.float64)
+    if not (_finite_float32(own) and _finite_float32(n_vec) and _finite_float32(o_pos)
+            and _finite_float32(radii) and radii[0] > 0 and (radii[1:] >= 0).all()):
+        return None
+    n_pos = n_vec[:, 0]
+    if len(neighbours) and np.hypot(*(n_pos - own[0]).T).min() < SAME_POSITION:
+        return None
+    return (own[0], own[1], own[2], float(radius), n_pos, n_vec[:, 1],
+            radii[1:1 + len(neighbours)], o_pos, radii[1 + len(neighbours):])

@@ -20,10 +20,11 @@ obstacle slots, so it compiles once per (C, Co). :func:`pad_observation` fills t
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
-from jcbf.robot.core import PaddedObservation
+from jcbf.robot.core import PaddedObservation, input_layout, input_size, unpack_observation
 from jcbf.robot.observation import Observation
 
 # Items this far (m) beyond sigma are dropped on the host; nearer ones go to the jitted
@@ -37,17 +38,25 @@ EMPTY_SLOT_DISTANCE = 1e3
 class Padding:
     """A padded observation and what the padding did.
 
-    view: the :class:`PaddedObservation` (numpy float32 / bool arrays); kept_neighbours,
-    kept_obstacles: indices (into ``observation.neighbours`` / ``.obstacles``) of the
-    items in the slots, in slot order; dropped_neighbours, dropped_obstacles: how many
-    items within sensing range found no slot.
+    flat: the packed float32 input of :func:`jcbf.robot.core.input_layout` (what the
+    jitted command reads); view: the same as a :class:`PaddedObservation` (numpy
+    float32 / bool arrays); kept_neighbours, kept_obstacles: indices (into
+    ``observation.neighbours`` / ``.obstacles``) of the items in the slots, in slot
+    order; dropped_neighbours, dropped_obstacles: how many items within sensing range
+    found no slot.
     """
 
-    view: PaddedObservation
+    flat: np.ndarray
     kept_neighbours: np.ndarray
     kept_obstacles: np.ndarray
     dropped_neighbours: int
     dropped_obstacles: int
+    max_neighbours: int
+    max_obstacles: int
+
+    @property
+    def view(self) -> PaddedObservation:
+        return unpack_observation(self.flat, self.max_neighbours, self.max_obstacles, np)
 
     @property
     def truncated(self) -> bool:
@@ -65,51 +74,90 @@ def _keep(distance: np.ndarray, sigma: float, capacity: int) -> tuple[np.ndarray
     return np.sort(nearest), int(in_range.size - capacity)
 
 
-def _empty_slots(position: np.ndarray, count: int) -> np.ndarray:
-    """[count, 2] positions 1 km, 2 km, ... from the robot along x."""
-    offsets = EMPTY_SLOT_DISTANCE * (1.0 + np.arange(count))
-    return position[None, :] + offsets[:, None] * np.array([1.0, 0.0])
+@functools.lru_cache(maxsize=64)
+def _empty_offsets(count: int, along_y: float = 0.0) -> np.ndarray:
+    """[count, 2] offsets 1 km, 2 km, ... along x (plus `along_y` m along y), read-only."""
+    offsets = np.zeros((count, 2))
+    offsets[:, 0] = EMPTY_SLOT_DISTANCE * (1.0 + np.arange(count))
+    offsets[:, 1] = along_y
+    offsets.flags.writeable = False
+    return offsets
 
 
-def pad_observation(obs: Observation, max_neighbours: int, max_obstacles: int,
-                    sigma: float) -> Padding:
-    """`obs` in max_neighbours and max_obstacles slots (see the module docstring)."""
-    p = obs.position
-    f32 = lambda x: np.asarray(x, np.float32)
+@functools.lru_cache(maxsize=64)
+def _slices(max_neighbours: int, max_obstacles: int) -> dict[str, tuple[slice, tuple]]:
+    """name -> (slice of the packed input, shape), of :func:`input_layout`."""
+    return {name: (slice(offset, offset + int(np.prod(shape, dtype=int))), shape)
+            for name, offset, shape in input_layout(max_neighbours, max_obstacles)}
 
+
+def pad_arrays(position: np.ndarray, velocity: np.ndarray, goal: np.ndarray,
+               radius: float, neighbour_positions: np.ndarray,
+               neighbour_velocities: np.ndarray, neighbour_radii: np.ndarray,
+               obstacle_centres: np.ndarray, obstacle_radii: np.ndarray,
+               max_neighbours: int, max_obstacles: int, sigma: float,
+               out: np.ndarray | None = None) -> Padding:
+    """Checked observation arrays (position, velocity, goal [2]; neighbour_* [n, 2] /
+    [n]; obstacle_* [m, 2] / [m], float64) in the slots (module docstring), written into
+    `out` (a float32 buffer of :func:`jcbf.robot.core.input_size`, reused call after
+    call) or a new one. Vectorised: no Python loop over items."""
+    k_slots, m_slots = max_neighbours, max_obstacles
+    flat = np.empty(input_size(k_slots, m_slots), np.float32) if out is None else out
+    view = {name: flat[where].reshape(shape)
+            for name, (where, shape) in _slices(k_slots, m_slots).items()}
+    p = position
+    view["position"][:] = p
+    view["velocity"][:] = velocity
+    view["goal"][:] = goal
+    view["radius"][...] = radius
+
+    kept_n, dropped_n = _keep(np.linalg.norm(neighbour_positions - p, axis=1), sigma,
+                              k_slots)
+    k = kept_n.size
+    # Computed in float64, rounded once to float32 on assignment.
+    positions = p + _empty_offsets(k_slots)
+    positions[:k] = neighbour_positions[kept_n]
+    view["neighbour_positions"][:] = positions
+    view["neighbour_velocities"][:] = 0.0
+    view["neighbour_velocities"][:k] = neighbour_velocities[kept_n]
+    view["neighbour_radii"][:] = 0.0
+    view["neighbour_radii"][:k] = neighbour_radii[kept_n]
+    view["neighbour_mask"][:] = 0.0
+    view["neighbour_mask"][:k] = 1.0
+
+    surface = np.linalg.norm(obstacle_centres - p, axis=1) - obstacle_radii
+    kept_o, dropped_o = _keep(surface, sigma, m_slots)
+    ko = kept_o.size
+    centres = p + _empty_offsets(m_slots, EMPTY_SLOT_DISTANCE)
+    centres[:ko] = obstacle_centres[kept_o]
+    view["obstacle_centres"][:] = centres
+    view["obstacle_radii"][:] = 0.0
+    view["obstacle_radii"][:ko] = obstacle_radii[kept_o]
+    view["obstacle_mask"][:] = 0.0
+    view["obstacle_mask"][:ko] = 1.0
+    return Padding(flat=flat, kept_neighbours=kept_n, kept_obstacles=kept_o,
+                   dropped_neighbours=dropped_n, dropped_obstacles=dropped_o,
+                   max_neighbours=k_slots, max_obstacles=m_slots)
+
+
+def observation_arrays(obs: Observation) -> tuple:
+    """The arrays of :func:`pad_arrays` (before the slot sizes) of a checked Observation."""
     if obs.neighbours:
         n_pos = np.stack([n.position for n in obs.neighbours])
         n_vel = np.stack([n.velocity for n in obs.neighbours])
         n_rad = np.array([n.radius for n in obs.neighbours])
     else:
         n_pos, n_vel, n_rad = np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
-    kept_n, dropped_n = _keep(np.linalg.norm(n_pos - p, axis=1), sigma, max_neighbours)
-    k = kept_n.size
-    positions = _empty_slots(p, max_neighbours)
-    positions[:k] = n_pos[kept_n]
-    velocities = np.zeros((max_neighbours, 2))
-    velocities[:k] = n_vel[kept_n]
-    radii = np.zeros(max_neighbours)
-    radii[:k] = n_rad[kept_n]
-
     if obs.obstacles:
         o_pos = np.stack([o.centre for o in obs.obstacles])
         o_rad = np.array([o.radius for o in obs.obstacles])
     else:
         o_pos, o_rad = np.zeros((0, 2)), np.zeros(0)
-    surface = np.linalg.norm(o_pos - p, axis=1) - o_rad
-    kept_o, dropped_o = _keep(surface, sigma, max_obstacles)
-    ko = kept_o.size
-    centres = _empty_slots(p, max_obstacles) + np.array([0.0, EMPTY_SLOT_DISTANCE])
-    centres[:ko] = o_pos[kept_o]
-    o_radii = np.zeros(max_obstacles)
-    o_radii[:ko] = o_rad[kept_o]
+    return (obs.position, obs.velocity, obs.goal, obs.radius, n_pos, n_vel, n_rad,
+            o_pos, o_rad)
 
-    view = PaddedObservation(
-        position=f32(p), velocity=f32(obs.velocity), goal=f32(obs.goal),
-        radius=f32(obs.radius), neighbour_positions=f32(positions),
-        neighbour_velocities=f32(velocities), neighbour_radii=f32(radii),
-        neighbour_mask=np.arange(max_neighbours) < k, obstacle_centres=f32(centres),
-        obstacle_radii=f32(o_radii), obstacle_mask=np.arange(max_obstacles) < ko)
-    return Padding(view=view, kept_neighbours=kept_n, kept_obstacles=kept_o,
-                   dropped_neighbours=dropped_n, dropped_obstacles=dropped_o)
+
+def pad_observation(obs: Observation, max_neighbours: int, max_obstacles: int,
+                    sigma: float, out: np.ndarray | None = None) -> Padding:
+    """`obs` in max_neighbours and max_obstacles slots (see the module docstring)."""
+    return pad_arrays(*observation_arrays(obs), max_neighbours, max_obstacles, sigma, out)
