@@ -36,6 +36,10 @@ NEIGHBOUR_MODELS = ("velocity", "reciprocal")
 NEIGHBOUR_BACKENDS = ("dense", "cells")
 # How the GNN aggregates its messages over an agent's neighbours (PolicyConfig).
 AGGREGATIONS = ("sum", "mean", "attention")
+# What the GNN may output per agent (PolicyConfig.outputs): "gains", the paper's four
+# class-K gains, always first; "margin" (issue 27), a radius margin in [0, margin_max]
+# metres that the agent's own QP rows add to its radius (jcbf.policies.outputs).
+POLICY_OUTPUTS = ("gains", "margin")
 # The collision penalty of training runs (TrainConfig); the paper's reward (and so
 # ControllerConfig's default) has none. Why: README, Training, "Reward shaping".
 TRAIN_COLLISION_PENALTY = 5.0
@@ -228,8 +232,25 @@ class PolicyConfig:
     # Tie-breaking (issue 24): each agent edge j -> i also carries prio_j - prio_i, the
     # priorities robots draw at reset (ControllerConfig.draw_priorities).
     priority_input: bool = False
+    # The policy's outputs (POLICY_OUTPUTS), "gains" first: ("gains",) is the paper's
+    # head; ("gains", "margin") adds a learned radius margin, bounded in [0, margin_max]
+    # metres, that inflates the agent's radius in its own QP rows (metrics keep the true
+    # radii): caution where sensing is poor or neighbours are close, boldness elsewhere.
+    outputs: tuple[str, ...] = ("gains",)
+    margin_max: float = 0.1
 
     def __post_init__(self):
+        outputs = self.outputs
+        if isinstance(outputs, list):
+            outputs = tuple(outputs)
+            object.__setattr__(self, "outputs", outputs)
+        if not isinstance(outputs, tuple) or not outputs or outputs[0] != "gains" \
+                or len(set(outputs)) != len(outputs) \
+                or any(name not in POLICY_OUTPUTS for name in outputs):
+            raise InputError.for_field(
+                "outputs", f"must be 'gains' followed by distinct names of "
+                f"{POLICY_OUTPUTS[1:]}, got {self.outputs!r}")
+        check_number("margin_max", self.margin_max, 0.0, inclusive=False)
         for name in ("state_dependent_std", "priority_input"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError.for_field(name, f"must be a bool, got "

@@ -65,7 +65,8 @@ from jcbf.scenarios.named import SCENARIO_NAMES_HELP
 from jcbf.train.loop import check_devices, train
 
 # Library fields whose flag is not simply --field-name.
-FLAGS = {"bootstrap_truncation": "--truncation", "clip_value": "--value-clip"}
+FLAGS = {"bootstrap_truncation": "--truncation", "clip_value": "--value-clip",
+         "outputs": "--policy-outputs"}
 # --truncation's choices -> PPOConfig.bootstrap_truncation.
 TRUNCATIONS = {"bootstrap": True, "cut": False}
 
@@ -117,6 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--aggregation", choices=AGGREGATIONS,
                         help="GNN pooling over neighbours: sum (the paper's, default), mean "
                              "or attention (density invariant; jcbf.policies.gnn)")
+    parser.add_argument("--policy-outputs", metavar="gains[,margin]",
+                        help="what the GNN outputs per agent: gains (the paper's, default); "
+                             "gains,margin adds a learned radius margin in [0, "
+                             "--margin-max] m for the agent's own QP rows")
+    parser.add_argument("--margin-max", type=float,
+                        help="bound of the learned margin in metres (default "
+                             f"{base.policy.margin_max:g})")
     levers = parser.add_argument_group(
         "PPO training levers (README, Training; each default keeps the paper's trainer)")
     levers.add_argument("--gamma", type=float, help=f"discount (default {ppo.gamma})")
@@ -220,6 +228,14 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
     if args.priorities:
         policy_config = dataclasses.replace(policy_config, priority_input=True)
         controller = dataclasses.replace(controller, draw_priorities=True)
+    if args.policy_outputs is not None:
+        names = tuple(name.strip() for name in args.policy_outputs.split(","))
+        policy_config = dataclasses.replace(policy_config, outputs=names)
+    if args.margin_max is not None:
+        if "margin" not in policy_config.outputs:
+            raise InputError("--margin-max bounds the learned margin; use it with "
+                             "--policy-outputs gains,margin")
+        policy_config = dataclasses.replace(policy_config, margin_max=args.margin_max)
     # The configs validate their fields; cli_main names the flag of a field at fault.
     algo = base.algo if args.algo is None else args.algo
     apg_kw = {}

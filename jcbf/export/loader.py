@@ -302,11 +302,16 @@ class ExportedController:
         out = self.act_padded(inputs)
         code = int(out["status"])
         status = "reached" if bool(out["reached"]) else self.schema["status_codes"][str(code)]
-        return {"u": out["u"].tolist(),
-                "cbf_params": dict(zip(self.schema["cbf_param_names"],
-                                       out["cbf_params"].tolist(), strict=True)),
-                "status": status, "solver_status": code, "delta": float(out["delta"]),
-                "truncated": truncated}
+        command = {"u": out["u"].tolist(),
+                   "cbf_params": dict(zip(self.schema["cbf_param_names"],
+                                          out["cbf_params"].tolist(), strict=True)),
+                   "status": status, "solver_status": code, "delta": float(out["delta"]),
+                   "truncated": truncated}
+        # The policy's declared outputs beyond the gains (e.g. radius_margins, m).
+        declared = [field["key"] for field in self.schema.get("policy_outputs", [])]
+        if declared:
+            command["outputs"] = {key: float(out[key]) for key in sorted(declared)}
+        return command
 
 
 def load(folder: str | Path) -> ExportedController:

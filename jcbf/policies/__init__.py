@@ -37,17 +37,20 @@ from jcbf.policies.gnn import (
     ActorCritic,
     GNNTrunk,
     PolicyOutput,
+    actor_mean,
     apply,
     apply_graph,
     init,
 )
 from jcbf.policies.online import GNNDecision, OnlineCBF, decide_from_z
+from jcbf.policies.outputs import action_size, cbf_params_from_z, output_fields
 
 __all__ = [
     "MLP", "NUM_CBF_PARAMS", "RANDOM_CBF_HIGH", "RANDOM_CBF_LOW", "RANDOM_CBF_PERIOD",
     "TINY", "ActorCritic", "FixedCBF", "GNNDecision", "GNNTrunk", "LocalGraph",
-    "OnlineCBF", "PolicyOutput", "RandomCBF", "apply", "apply_graph", "check_period",
+    "OnlineCBF", "PolicyOutput", "RandomCBF", "action_size", "actor_mean", "apply",
+    "apply_graph", "cbf_params_from_z", "check_period",
     "component_log_prob", "decide_from_z", "entropy", "fixed_cbf_params",
     "from_cbf_params", "init", "local_graph", "log_det_jacobian", "log_prob",
-    "log_prob_raw", "sample", "to_cbf_params",
+    "log_prob_raw", "output_fields", "sample", "to_cbf_params",
 ]

@@ -63,6 +63,7 @@ from jcbf.config import CBF_PARAM_NAMES, PolicyConfig
 from jcbf.model.env import EnvParams, EnvState
 from jcbf.model.graph import Edges
 from jcbf.policies.features import LocalGraph, local_graph
+from jcbf.policies.outputs import action_size
 
 NUM_CBF_PARAMS = len(CBF_PARAM_NAMES)
 # The state-dependent log-std offset lies in (-STD_OFFSET_BOUND, STD_OFFSET_BOUND).
@@ -151,8 +152,9 @@ class GNNTrunk(nn.Module):
 
 @struct.dataclass
 class PolicyOutput:
-    """mean [N, 4] and log_std [N, 4] of the pre-squash Gaussian; value [N], each agent's
-    value of its own return; team_value [], the value of the team's return."""
+    """mean [N, A] and log_std [N, A] of the pre-squash Gaussian (A = 4 gains, plus the
+    outputs beyond them, :func:`jcbf.policies.outputs.action_size`); value [N], each
+    agent's value of its own return; team_value [], the value of the team's return."""
 
     mean: jax.Array
     log_std: jax.Array
@@ -169,14 +171,14 @@ class ActorCritic(nn.Module):
     def __call__(self, g: LocalGraph) -> PolicyOutput:
         node = g.node_mask[:, None]
         h_actor = GNNTrunk(self.config, name="actor")(g)
-        mean = nn.Dense(NUM_CBF_PARAMS, kernel_init=_small_init,
-                        name="actor_mean")(h_actor)
+        size = action_size(self.config)
+        mean = nn.Dense(size, kernel_init=_small_init, name="actor_mean")(h_actor)
         log_std = self.param("log_std", nn.initializers.constant(self.config.init_log_std),
-                             (NUM_CBF_PARAMS,))
+                             (size,))
         if self.config.state_dependent_std:
             # A per-agent offset from the actor's features (zero at initialisation), bounded
             # so that the std stays within a factor e^2 of the learned base.
-            offset = nn.Dense(NUM_CBF_PARAMS, kernel_init=nn.initializers.zeros,
+            offset = nn.Dense(size, kernel_init=nn.initializers.zeros,
                               name="actor_log_std")(h_actor)
             log_std = log_std + STD_OFFSET_BOUND * jnp.tanh(offset / STD_OFFSET_BOUND)
         h_critic = GNNTrunk(self.config, name="critic")(g)
@@ -225,7 +227,7 @@ def actor_mean(net_params, graph: LocalGraph,
     action), at half the network's cost."""
     variables = net_params["params"]
     h = GNNTrunk(config).apply({"params": variables["actor"]}, graph)
-    mean = nn.Dense(NUM_CBF_PARAMS).apply({"params": variables["actor_mean"]}, h)
+    mean = nn.Dense(action_size(config)).apply({"params": variables["actor_mean"]}, h)
     return jnp.where(graph.node_mask[:, None], mean, 0.0)
 
 

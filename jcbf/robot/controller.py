@@ -31,7 +31,7 @@ from jcbf.common.errors import InputError
 from jcbf.common.validate import check_int
 from jcbf.config import CBF_PARAM_NAMES, ControllerConfig, PolicyConfig
 from jcbf.model import qp
-from jcbf.policies import fixed_cbf_params
+from jcbf.policies import fixed_cbf_params, output_fields
 from jcbf.robot import core
 from jcbf.robot.observation import Observation, fast_arrays
 from jcbf.robot.padding import Padding, observation_arrays, pad_arrays
@@ -55,7 +55,9 @@ class Command:
     exactly as the environment reports it (``info["status"]``: SOLVED = 0 when reached);
     delta: the CLF slack of the QP (0 unless moving); truncated: more neighbours or
     obstacles were sensed within sigma than the controller has slots, so the farthest
-    were ignored (see :mod:`jcbf.robot.padding`).
+    were ignored (see :mod:`jcbf.robot.padding`); outputs: the policy's declared outputs
+    beyond the gains, key -> value (e.g. ``radius_margins``: the margin in metres its QP
+    added to the robot's radius); empty for the paper's head and fixed CBFs.
     """
 
     u: np.ndarray
@@ -64,14 +66,18 @@ class Command:
     solver_status: int
     delta: float
     truncated: bool
+    outputs: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-ready data."""
-        return {"u": self.u.tolist(),
+        """Plain JSON-ready data (``outputs`` only when the policy declares any)."""
+        data = {"u": self.u.tolist(),
                 "cbf_params": dict(zip(CBF_PARAM_NAMES, self.cbf_params.tolist(),
                                        strict=True)),
                 "status": self.status, "solver_status": self.solver_status,
                 "delta": self.delta, "truncated": self.truncated}
+        if self.outputs:
+            data["outputs"] = dict(self.outputs)
+        return data
 
 
 def _capacity(field: str, value: int | None, *minimums: int | None) -> int:
@@ -134,6 +140,7 @@ class RobotController:
                     _capacity("max_obstacles", max_obstacles, DEFAULT_MAX_OBSTACLES,
                               policy_config.max_obstacle_neighbours))
         self.policy_config = policy_config
+        self.output_fields = output_fields(policy_config)
         self.net_params = jax.device_put(jax.device_get(net_params))
         self.fixed_cbf_params = None
         self.source: dict[str, Any] = {"policy": "online"}
@@ -252,9 +259,10 @@ class RobotController:
         JSON). A bad observation raises InputError naming the field. One device call,
         one transfer in and one out (module docstring)."""
         padding = self.pad(observation, self._buffer)
-        out = core.unpack_output(self.packed_call()(padding.flat))
+        out = core.unpack_output(self.packed_call()(padding.flat),
+                                 tuple(field.key for field in self.output_fields))
         code = out["status"]
         return Command(u=out["u"], cbf_params=out["cbf_params"],
                        status="reached" if out["reached"] else qp.STATUS_NAMES[code],
                        solver_status=code, delta=out["delta"],
-                       truncated=padding.truncated)
+                       truncated=padding.truncated, outputs=out["extras"])

@@ -36,6 +36,8 @@ controller again.
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -46,9 +48,9 @@ from jcbf.model import env
 from jcbf.model.cbf_params import as_cbf_params
 from jcbf.model.controller import first_agent_controls
 from jcbf.policies import FixedCBF
-from jcbf.policies.distribution import to_cbf_params
 from jcbf.policies.features import local_graph
 from jcbf.policies.gnn import actor_mean
+from jcbf.policies.outputs import cbf_params_from_z
 from jcbf.scenarios import Scenario
 
 # The policies' key argument; neither FixedCBF nor a deterministic OnlineCBF reads it.
@@ -92,13 +94,15 @@ class RobotOutput:
     """What one robot computes: u [2] (m/s, applied), cbf_params [4] (zeta_a, zeta_o,
     eta_a, eta_o), status [] int32 (jcbf.model.qp codes, SOLVED when reached, as the
     env's ``info["status"]``), delta [] (the QP's slack, 0 unless moving), reached [] bool
-    (within goal_tol of the goal)."""
+    (within goal_tol of the goal); extras: the policy's declared outputs beyond the gains
+    (:mod:`jcbf.policies.outputs`), key -> [] (e.g. ``radius_margins``, m)."""
 
     u: jax.Array
     cbf_params: jax.Array
     status: jax.Array
     delta: jax.Array
     reached: jax.Array
+    extras: dict = struct.field(default_factory=dict)
 
 
 def local_params(config: ControllerConfig, max_neighbours: int, max_obstacles: int
@@ -140,16 +144,20 @@ def local_env(obs: PaddedObservation, base: env.EnvParams
 
 
 def command(own_params_of, obs: PaddedObservation, base: env.EnvParams) -> RobotOutput:
-    """The robot's command, with ``own_params_of(state, params) -> theta [4]``, the
-    robot's CBF parameters in its local environment (state, params)."""
+    """The robot's command, with ``own_params_of(state, params)``, the robot's CBF
+    parameters in its local environment (state, params): gains [4] or a CBFParams of
+    one agent (scalar fields and extras)."""
     state, params = local_env(obs, base)
-    own = jnp.asarray(own_params_of(state, params), jnp.float32)
-    # Each agent's QP reads only its own gains (jcbf.model.cbf.agent_qp), and only agent
-    # 0's is solved: the others' rows get the robot's gains as placeholders.
-    theta = as_cbf_params(jnp.broadcast_to(own, (params.num_agents, own.shape[-1])))
+    own = as_cbf_params(own_params_of(state, params))
+    # Each agent's QP reads only its own parameters (jcbf.model.cbf.agent_qp), and only
+    # agent 0's is solved: the others' rows get the robot's as placeholders.
+    n = params.num_agents
+    theta = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (n,)), own)
     controls = first_agent_controls(state, theta, params)
-    return RobotOutput(u=controls.u[0], cbf_params=own, status=controls.status[0],
-                       delta=controls.delta[0], reached=state.reached[0])
+    return RobotOutput(u=controls.u[0], cbf_params=theta.to_array()[0],
+                       status=controls.status[0], delta=controls.delta[0],
+                       reached=state.reached[0],
+                       extras={key: value[0] for key, value in theta.extras.items()})
 
 
 def fixed_command(cbf_params: jax.Array, obs: PaddedObservation, base: env.EnvParams
@@ -165,7 +173,8 @@ def online_command(net_params, obs: PaddedObservation, base: env.EnvParams,
     static, or vmap it): the actor on the robot's own graph (module docstring)."""
     def own_params(state, params):
         graph = local_graph(state, params, config, num_receivers=1)
-        return to_cbf_params(actor_mean(net_params, graph, config))[0]
+        return jax.tree.map(lambda x: x[0], cbf_params_from_z(
+            actor_mean(net_params, graph, config), config))
     return command(own_params, obs, base)
 
 
@@ -199,10 +208,17 @@ def input_size(max_neighbours: int, max_obstacles: int) -> int:
 
 
 # (field, offset, shape) of the packed float32 output; status and reached are exact
-# small integers in float32 (status codes < 2^24, reached 0 or 1).
+# small integers in float32 (status codes < 2^24, reached 0 or 1). A policy's declared
+# per-agent outputs (:func:`output_layout`) follow, one float each.
 OUTPUT_LAYOUT = (("u", 0, (2,)), ("cbf_params", 2, (4,)), ("status", 6, ()),
                  ("delta", 7, ()), ("reached", 8, ()))
 OUTPUT_SIZE = 9
+
+
+def output_layout(extra_keys: tuple[str, ...] = ()) -> tuple:
+    """:data:`OUTPUT_LAYOUT` and then one scalar per declared output key, in order."""
+    return OUTPUT_LAYOUT + tuple((key, OUTPUT_SIZE + k, ()) for k, key in
+                                 enumerate(extra_keys))
 
 
 def pack_observation(obs: PaddedObservation, xp=np) -> jax.Array:
@@ -224,19 +240,23 @@ def unpack_observation(flat: jax.Array, max_neighbours: int, max_obstacles: int,
 
 
 def pack_output(out: RobotOutput) -> jax.Array:
-    """[9] float32: u, cbf_params, status, delta, reached (:data:`OUTPUT_LAYOUT`)."""
+    """[9 + X] float32: u, cbf_params, status, delta, reached, then the X extras in
+    their (sorted-key) order (:func:`output_layout`)."""
+    scalars = [out.status, out.delta, out.reached] + [out.extras[key]
+                                                      for key in sorted(out.extras)]
     return jnp.concatenate([out.u.astype(jnp.float32), out.cbf_params.astype(jnp.float32),
-                            jnp.stack([out.status.astype(jnp.float32),
-                                       out.delta.astype(jnp.float32),
-                                       out.reached.astype(jnp.float32)])])
+                            jnp.stack([jnp.asarray(x).astype(jnp.float32)
+                                       for x in scalars])])
 
 
-def unpack_output(flat) -> dict[str, np.ndarray]:
-    """Host numpy fields of a packed output [9]: u [2], cbf_params [4], status (int),
-    delta (float), reached (bool)."""
+def unpack_output(flat, extra_keys: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Host numpy fields of a packed output [9 + X]: u [2], cbf_params [4], status (int),
+    delta (float), reached (bool), extras {key: float} (keys sorted, as packed)."""
     flat = np.asarray(flat)
     return {"u": flat[0:2], "cbf_params": flat[2:6], "status": int(flat[6]),
-            "delta": float(flat[7]), "reached": bool(flat[8] > 0.5)}
+            "delta": float(flat[7]), "reached": bool(flat[8] > 0.5),
+            "extras": {key: float(flat[OUTPUT_SIZE + k])
+                       for k, key in enumerate(sorted(extra_keys))}}
 
 
 def packed_command(command_fn, flat: jax.Array, base: env.EnvParams) -> jax.Array:

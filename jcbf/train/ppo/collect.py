@@ -29,9 +29,9 @@ from jcbf.train.state import RunnerState
 class NoiseSampler:
     """The GNN sampling its actions from given normal draws: a graph policy of
     :func:`jcbf.rollout.step.policy_step` whose ``decide(noise, graph)`` takes the step's
-    standard normal draws noise [N, 4] (``z = mean + std * noise``, what
+    standard normal draws noise [N, A] (``z = mean + std * noise``, what
     :func:`jcbf.policies.sample` computes from a key), so that E environments can share
-    one key's [E, N, 4] draws."""
+    one key's [E, N, A] draws."""
 
     net_params: Any
     config: PolicyConfig = struct.field(pytree_node=False, default=PolicyConfig())
@@ -40,9 +40,14 @@ class NoiseSampler:
     def graph_config(self) -> PolicyConfig:
         return self.config
 
+    @property
+    def output_fields(self) -> tuple:
+        return policy.output_fields(self.config)
+
     def decide(self, noise: jax.Array, graph) -> policy.GNNDecision:
         out = policy.apply_graph(self.net_params, graph, self.config)
-        return policy.decide_from_z(out, out.mean + jnp.exp(out.log_std) * noise)
+        return policy.decide_from_z(out, out.mean + jnp.exp(out.log_std) * noise,
+                                    self.config)
 
 
 def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
@@ -74,9 +79,9 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     def one_step(carry, _):
         state, stats, key, held = carry
         key, key_action, key_reset = jax.random.split(key, 3)
-        # The E x N x 4 normal draws of the sampled actions, from one key.
+        # The E x N x A normal draws of the sampled actions, from one key.
         noise = jax.random.normal(key_action, state.positions.shape[:2]
-                                  + (policy.NUM_CBF_PARAMS,))
+                                  + (policy.action_size(policy_config),))
         if hold > 1:  # redrawn every `hold` steps of each environment's clock
             noise = jnp.where((state.t % hold == 0)[:, None, None], noise, held)
             held = noise

@@ -67,15 +67,16 @@ def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
                                   "critic": critic}, actor_critic_labels)
 
 
-def init_algo_state(key: jax.Array, env_state: env.EnvState, config: PPOConfig) -> dict:
+def init_algo_state(key: jax.Array, env_state: env.EnvState, config: PPOConfig,
+                    policy_config: PolicyConfig = PolicyConfig()) -> dict:
     """RunnerState.algo_state of PPO's options: running return statistics
-    (:mod:`jcbf.train.ppo.value_norm`) and the first held noise draws [E, N, 4]."""
+    (:mod:`jcbf.train.ppo.value_norm`) and the first held noise draws [E, N, A]."""
     algo_state = {}
     if config.value_norm:
         algo_state.update(value_norm.init())
     if config.noise_hold > 1:
         algo_state["noise"] = jax.random.normal(
-            key, env_state.positions.shape[:2] + (policy.NUM_CBF_PARAMS,))
+            key, env_state.positions.shape[:2] + (policy.action_size(policy_config),))
     return algo_state
 
 
@@ -104,4 +105,5 @@ def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig
                        stats=zero_stats(ppo_config.num_envs, env_params.num_agents,
                                         whole=False),
                        key=key_run, update=jnp.zeros((), jnp.int32),
-                       algo_state=init_algo_state(key_noise, env_state, ppo_config))
+                       algo_state=init_algo_state(key_noise, env_state, ppo_config,
+                                                  policy_config))
