@@ -135,6 +135,9 @@ def test_loader_pads_and_checks_as_jcbf_robot_does(artifacts):
             want = np.asarray(getattr(padding.view, name))
             assert value.dtype == want.dtype, (seed, name)
             np.testing.assert_array_equal(value, want, err_msg=f"seed {seed}, {name}")
+        # What act() sends: the same observation padded straight into the packed buffer.
+        assert loaded._pad_into_buffer(obs) == padding.truncated
+        np.testing.assert_array_equal(loaded._buffer, padding.flat, err_msg=f"seed {seed}")
 
 
 def _good() -> dict:
@@ -504,3 +507,21 @@ def test_serve_exits_cleanly_when_the_client_stops_reading(artifacts):
         if proc.poll() is None:
             proc.kill()
         proc.stderr.close()
+
+
+@pytest.mark.parametrize(("field", "change"), BAD, ids=[f"{i}-{f}" for i, (f, _) in
+                                                        enumerate(BAD)])
+def test_loader_fast_check_accepts_nothing_the_field_checks_refuse(field, change):
+    data = _good()
+    change(data)
+    assert loader.fast_check(data, 1e-9) is None
+
+
+def test_loader_fast_check_gives_the_field_checks_values():
+    for seed in range(100):
+        obs = random_observation(seed)
+        fast = loader.fast_check(obs, 1e-9)
+        slow = loader.check_observation(obs, 1e-9)
+        assert fast is not None and fast.keys() == slow.keys()
+        for name in slow:
+            np.testing.assert_array_equal(fast[name], slow[name], err_msg=name)

@@ -152,6 +152,58 @@ def check_observation(data: Any, same_position: float) -> dict[str, np.ndarray]:
     return out
 
 
+_NUMBER_TYPES = (int, float)
+
+
+def _finite_float32(values: np.ndarray) -> bool:
+    return bool(np.isfinite(values).all() and (np.abs(values) <= _FLOAT32_MAX).all())
+
+
+def fast_check(data: Any, same_position: float) -> dict[str, np.ndarray] | None:
+    """:func:`check_observation`'s arrays of a plainly valid dict, from a few vectorised
+    tests (the rule of ``jcbf.robot.observation.fast_arrays``); None when any test fails
+    or the form is unusual, and the caller then runs :func:`check_observation`, whose
+    per-field checks name the field at fault. It accepts only what that accepts, with
+    the same values (``tests/test_export.py`` checks both)."""
+    if type(data) is not dict or not data.keys() <= set(_TOP_KEYS) \
+            or not all(key in data for key in _REQUIRED_TOP):
+        return None
+    radius = data["radius"]
+    neighbours, obstacles = data.get("neighbours", []), data.get("obstacles", [])
+    if type(radius) not in _NUMBER_TYPES or type(neighbours) is not list \
+            or type(obstacles) is not list:
+        return None
+    keys_n, keys_o = set(_NEIGHBOUR_KEYS), set(_OBSTACLE_KEYS)
+    if not all(type(item) is dict and item.keys() == keys_n for item in neighbours) \
+            or not all(type(item) is dict and item.keys() == keys_o for item in obstacles):
+        return None
+    n_rad = [item["radius"] for item in neighbours]
+    o_rad = [item["radius"] for item in obstacles]
+    if not all(type(r) in _NUMBER_TYPES for r in n_rad + o_rad):
+        return None
+    try:
+        own = np.array([data["position"], data["velocity"], data["goal"]], np.float64)
+        n_vec = np.array([[item["position"], item["velocity"]] for item in neighbours],
+                         np.float64).reshape(len(neighbours), 2, 2)
+        o_pos = np.array([item["centre"] for item in obstacles],
+                         np.float64).reshape(len(obstacles), 2)
+    except (TypeError, ValueError):
+        return None
+    radii = np.array([radius, *n_rad, *o_rad], np.float64)
+    if own.shape != (3, 2) or not (_finite_float32(own) and _finite_float32(n_vec)
+                                   and _finite_float32(o_pos) and _finite_float32(radii)
+                                   and radii[0] > 0 and (radii[1:] >= 0).all()):
+        return None
+    n_pos = n_vec[:, 0]
+    if len(neighbours) and np.hypot(*(n_pos - own[0]).T).min() < same_position:
+        return None
+    k = len(neighbours)
+    return {"position": own[0], "velocity": own[1], "goal": own[2],
+            "radius": np.float64(radius), "neighbour_positions": n_pos,
+            "neighbour_velocities": n_vec[:, 1], "neighbour_radii": radii[1:1 + k],
+            "obstacle_centres": o_pos, "obstacle_radii": radii[1 + k:]}
+
+
 # -- padding (the rule of jcbf/robot/padding.py) -------------------------------------------
 
 
@@ -246,8 +298,19 @@ class ExportedController:
                              int(spec["offset"])) for spec in schema["inputs"]]
             self._outputs = [(spec["name"], tuple(spec["shape"]), np.dtype(spec["dtype"]),
                               int(spec["offset"])) for spec in schema["outputs"]]
-            # The packed input, reused call after call (each call waits for its result).
+            # The packed input, reused call after call (each call waits for its result),
+            # and a view of it per input, made once.
             self._buffer = np.zeros(int(schema["input"]["size"]), np.float32)
+            self._views = {name: self._buffer[offset:offset + int(np.prod(shape, dtype=int))]
+                           .reshape(shape) for name, shape, _, offset in self._inputs}
+            rule = schema["padding"]
+            self._reach = self.sigma + float(rule["range_slack"])
+            empty = float(rule["empty_slot_distance"])
+            along = lambda count: empty * (1.0 + np.arange(count))
+            self._empty_n = np.stack([along(self.max_neighbours),
+                                      np.zeros(self.max_neighbours)], -1)
+            self._empty_o = np.stack([along(self.max_obstacles),
+                                      np.full(self.max_obstacles, empty)], -1)
         except (KeyError, TypeError, ValueError) as err:
             raise where(f"has a malformed {SCHEMA_FILE}: {type(err).__name__}: {err}") \
                 from None
@@ -283,7 +346,10 @@ class ExportedController:
     def pad(self, observation: Any) -> tuple[dict[str, np.ndarray], bool]:
         """(the padded inputs by name, truncated) of a plain-dict observation; InputError
         naming the field when it is bad."""
-        obs = check_observation(observation, float(self.schema["same_position"]))
+        same = float(self.schema["same_position"])
+        obs = fast_check(observation, same)
+        if obs is None:
+            obs = check_observation(observation, same)
         rule = self.schema["padding"]
         return pad(obs, self.max_neighbours, self.max_obstacles, self.sigma,
                    float(rule["range_slack"]), float(rule["empty_slot_distance"]))
@@ -294,12 +360,49 @@ class ExportedController:
         naming the input)."""
         return self.unpack(self._call(self.pack(inputs)))
 
+    def _pad_into_buffer(self, observation: Any) -> bool:
+        """The checked observation padded straight into the reusable buffer, by the rule
+        of :func:`pad` (same values); returns truncated."""
+        same = float(self.schema["same_position"])
+        obs = fast_check(observation, same)
+        if obs is None:
+            obs = check_observation(observation, same)
+        p, view = obs["position"], self._views
+        k_slots, m_slots = self.max_neighbours, self.max_obstacles
+        kept_n, dropped_n = _keep(np.linalg.norm(obs["neighbour_positions"] - p, axis=1),
+                                  self._reach, k_slots)
+        surface = np.linalg.norm(obs["obstacle_centres"] - p, axis=1) - obs["obstacle_radii"]
+        kept_o, dropped_o = _keep(surface, self._reach, m_slots)
+        k, ko = kept_n.size, kept_o.size
+        view["position"][:] = p
+        view["velocity"][:] = obs["velocity"]
+        view["goal"][:] = obs["goal"]
+        view["radius"][...] = obs["radius"]
+        positions = p + self._empty_n
+        positions[:k] = obs["neighbour_positions"][kept_n]
+        view["neighbour_positions"][:] = positions
+        for name, source, kept, count in (
+                ("neighbour_velocities", "neighbour_velocities", kept_n, k),
+                ("neighbour_radii", "neighbour_radii", kept_n, k),
+                ("obstacle_radii", "obstacle_radii", kept_o, ko)):
+            view[name][...] = 0.0
+            view[name][:count] = obs[source][kept]
+        centres = p + self._empty_o
+        centres[:ko] = obs["obstacle_centres"][kept_o]
+        view["obstacle_centres"][:] = centres
+        view["neighbour_mask"][...] = 0.0
+        view["neighbour_mask"][:k] = 1.0
+        view["obstacle_mask"][...] = 0.0
+        view["obstacle_mask"][:ko] = 1.0
+        return bool(dropped_n or dropped_o)
+
     def act(self, observation: Any) -> dict[str, Any]:
         """The command for a plain-dict observation, as ``jcbf.robot.Command.to_dict``:
         u [2] (m/s), cbf_params {zeta_a, zeta_o, eta_a, eta_o}, status ("reached" or the
-        solver's verdict), solver_status (int code), delta, truncated."""
-        inputs, truncated = self.pad(observation)
-        out = self.act_padded(inputs)
+        solver's verdict), solver_status (int code), delta, truncated. One call of the
+        exported function: the observation padded into one buffer, one vector back."""
+        truncated = self._pad_into_buffer(observation)
+        out = self.unpack(self._call(self._buffer))
         code = int(out["status"])
         status = "reached" if bool(out["reached"]) else self.schema["status_codes"][str(code)]
         command = {"u": out["u"].tolist(),
