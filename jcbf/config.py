@@ -358,8 +358,23 @@ class PPOConfig:
     # redrawn when its environment's step counter is a multiple of noise_hold (and at
     # reset), so a sampled deviation persists; 1 = white noise at the control rate.
     noise_hold: int = 1
+    # Train under the sensing you deploy with (issue 27): perception levels
+    # (PerceptionConfig), environment e of the batch sensing at level e % len(perception)
+    # every update, so one batch can mix levels. () = perfect sensing (the paper's).
+    # The actor (and the critic) read the agents' sensed view; dynamics, rewards and
+    # collisions the true state.
+    perception: tuple = ()
 
     def __post_init__(self):
+        levels = self.perception
+        if isinstance(levels, list | tuple):
+            levels = tuple(PerceptionConfig(**level) if isinstance(level, dict) else level
+                           for level in levels)
+            object.__setattr__(self, "perception", levels)
+        if not isinstance(levels, tuple) or not all(isinstance(level, PerceptionConfig)
+                                                     for level in levels):
+            raise InputError.for_field("perception", f"must be a tuple of PerceptionConfig "
+                                       f"levels, got {self.perception!r}")
         for name in ("clip_value", "value_norm"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError.for_field(name, f"must be a bool, got {getattr(self, name)!r}")
@@ -467,6 +482,10 @@ class TrainConfig:
         check_int("eval_episodes", self.eval_episodes, 0)
         check_int("select_episodes", self.select_episodes, 0)
         check_single_cap(self.controller, self.policy)
+        if self.ppo.perception and self.controller.qp_agent_rows is not None:
+            raise InputError.for_field(
+                "ppo.perception", "needs an uncapped QP (qp_agent_rows None): the capped "
+                "tables read the true state")
         if self.policy.priority_input and not self.controller.draw_priorities:
             raise InputError.for_field(
                 "policy.priority_input", "needs controller.draw_priorities = True (the "

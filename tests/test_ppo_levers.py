@@ -14,7 +14,7 @@ import pytest
 from conftest import make_scenario
 
 from jcbf import policies, train
-from jcbf.config import ControllerConfig, PolicyConfig, PPOConfig, TrainConfig
+from jcbf.config import ControllerConfig, PerceptionConfig, PolicyConfig, PPOConfig, TrainConfig
 from jcbf.model import env
 from jcbf.train import ppo
 from jcbf.train.ppo import value_norm
@@ -241,3 +241,48 @@ def test_state_dependent_std_starts_at_the_base_and_stays_bounded():
     # The default network has no such parameters: its runs and checkpoints are unchanged.
     assert "actor_log_std" not in policies.init(jax.random.PRNGKey(0), ENV_PARAMS,
                                                 POLICY_CONFIG)["params"]
+
+
+# -- training under perception (issue 27) --------------------------------------------------
+
+
+
+
+def test_training_under_perception_stores_the_sensed_graphs():
+    """Environment e senses at level e % L: under the perfect level the stored graph is
+    the true state's, bit for bit; under 0.3 m of position noise it is not; the history
+    of true states travels to the next update and is restarted with the episode."""
+    levels = (PerceptionConfig(), PerceptionConfig(position_noise=0.3, delay=2))
+    config = dataclasses.replace(BASE, perception=levels, num_steps=6)
+    runner = _runner(config)
+    assert runner.algo_state["history"].positions.shape == (4, 3, 2, 2)  # [E, D+1, N, 2]
+    collect = jax.jit(ppo.collect, static_argnums=(2, 3))
+    runner2, transitions, _ = collect(runner, ENV_PARAMS, config, POLICY_CONFIG)
+    true_graphs = jax.vmap(jax.vmap(lambda s: policies.local_graph(s, ENV_PARAMS,
+                                                                   POLICY_CONFIG)))(
+        transitions.state)
+    stored, truth = (np.asarray(g.agent_features) for g in (transitions.graph, true_graphs))
+    for e in (0, 2):  # perfect sensing
+        np.testing.assert_array_equal(stored[:, e], truth[:, e])
+    for e in (1, 3):  # noisy, late sensing
+        assert np.max(np.abs(stored[:, e] - truth[:, e])) > 1e-2
+    history = runner2.algo_state["history"]
+    # Newest first: the state the rollout ended in.
+    np.testing.assert_array_equal(history.positions[:, 0], runner2.env_state.positions)
+    for e in range(4):
+        if np.asarray(runner2.env_state.t)[e] == 0:  # just restarted: a fresh history
+            np.testing.assert_array_equal(history.positions[e, 1],
+                                          history.positions[e, 0])
+
+
+def test_perception_is_refused_with_capped_rows():
+    from jcbf.common.errors import InputError
+
+    with pytest.raises(InputError) as err:
+        TrainConfig(ppo=dataclasses.replace(BASE, perception=(PerceptionConfig(),)),
+                    controller=ControllerConfig(qp_agent_rows=2, qp_obstacle_rows=2))
+    assert err.value.field == "ppo.perception"
+    with pytest.raises(InputError):
+        PPOConfig(perception=("noise",))
+    assert PPOConfig(perception=[{"position_noise": 0.01}]).perception == (
+        PerceptionConfig(position_noise=0.01),)

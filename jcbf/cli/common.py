@@ -10,7 +10,7 @@ import sys
 from collections.abc import Callable, Mapping
 
 from jcbf.common.errors import InputError
-from jcbf.config import NEIGHBOUR_BACKENDS
+from jcbf.config import NEIGHBOUR_BACKENDS, PerceptionConfig
 from jcbf.model.tables import (
     DENSITY_HEADROOM,
     LARGE_TEAM,
@@ -178,6 +178,44 @@ def parse_step(text: str | None, flag: str = "--step") -> int | str | None:
     if value < 1:
         raise InputError.for_field(flag, f"must be >= 1, got {value}")
     return value
+
+
+# --perception's keys -> PerceptionConfig fields (and how each value is read).
+PERCEPTION_KEYS = {"noise": ("position_noise", float), "velocity_noise": ("velocity_noise", float),
+                   "delay": ("delay", int), "drop": ("drop", float),
+                   "fallback": ("drop_fallback", str), "margin": ("margin", float)}
+
+
+def parse_perception(text: str, flag: str = "--perception") -> tuple[PerceptionConfig, ...]:
+    """Perception levels from the command line: ``noise=0.01,delay=2`` (one level: keys
+    of :data:`PERCEPTION_KEYS`, m, steps, probability) or several separated by ``;``
+    to mix them in a batch; ``perfect`` is the perfect level. InputError naming `flag`."""
+    levels = []
+    for part in text.split(";"):
+        part = part.strip()
+        if part == "perfect":
+            levels.append(PerceptionConfig())
+            continue
+        fields = {}
+        for item in filter(None, (x.strip() for x in part.split(","))):
+            key, eq, value = item.partition("=")
+            if not eq or key not in PERCEPTION_KEYS:
+                raise InputError.for_field(flag, f"must be levels like noise=0.01,delay=2 "
+                                           f"(keys {list(PERCEPTION_KEYS)}; levels separated "
+                                           f"by ';', or 'perfect'), got {item!r}")
+            name, kind = PERCEPTION_KEYS[key]
+            try:
+                fields[name] = kind(value)
+            except ValueError:
+                raise InputError.for_field(flag, f"{key} must be a {kind.__name__}, got "
+                                           f"{value!r}") from None
+        if not fields:
+            raise InputError.for_field(flag, f"has an empty level in {text!r}")
+        try:
+            levels.append(PerceptionConfig(**fields))
+        except InputError as err:
+            raise InputError.for_field(flag, str(err)) from None
+    return tuple(levels)
 
 
 def add_qp_rows_arguments(parser: argparse.ArgumentParser) -> None:

@@ -42,6 +42,7 @@ from jcbf.cli.common import (
     cli_main,
     controller_overrides_from_args,
     default_cap,
+    parse_perception,
     scenario_name_from_args,
 )
 from jcbf.common.errors import InputError
@@ -118,6 +119,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--aggregation", choices=AGGREGATIONS,
                         help="GNN pooling over neighbours: sum (the paper's, default), mean "
                              "or attention (density invariant; jcbf.policies.gnn)")
+    parser.add_argument("--perception", metavar="LEVELS",
+                        help="train under this sensing: noise=0.01,delay=2 (keys noise, "
+                             "velocity_noise, delay, drop, fallback, margin), or several "
+                             "levels separated by ';' mixed in each batch (default perfect)")
     parser.add_argument("--policy-outputs", metavar="gains[,margin]",
                         help="what the GNN outputs per agent: gains (the paper's, default); "
                              "gains,margin adds a learned radius margin in [0, "
@@ -228,6 +233,8 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
     if args.priorities:
         policy_config = dataclasses.replace(policy_config, priority_input=True)
         controller = dataclasses.replace(controller, draw_priorities=True)
+    if args.perception is not None:
+        ppo_kw["perception"] = parse_perception(args.perception)
     if args.policy_outputs is not None:
         names = tuple(name.strip() for name in args.policy_outputs.split(","))
         policy_config = dataclasses.replace(policy_config, outputs=names)

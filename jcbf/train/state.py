@@ -36,7 +36,7 @@ class RunnerState:
 # rest (trunk, per-agent and team value heads) is the critic.
 ACTOR_KEYS = ("actor", "actor_mean", "log_std", "actor_log_std")
 # Entries of RunnerState.algo_state with a leading environment axis.
-PER_ENV_ALGO_STATE = ("noise",)
+PER_ENV_ALGO_STATE = ("noise", "history")
 
 
 def actor_critic_labels(net_params) -> dict:

@@ -17,11 +17,11 @@ from flax import struct
 
 from jcbf import policies as policy
 from jcbf.config import PolicyConfig, PPOConfig
-from jcbf.model import env
+from jcbf.model import env, perception
 from jcbf.rollout.step import policy_graph, policy_step
 from jcbf.train.episodes import restart_done, track_episodes
 from jcbf.train.ppo import value_norm
-from jcbf.train.ppo.state import Transition
+from jcbf.train.ppo.state import Transition, perception_history
 from jcbf.train.state import RunnerState
 
 
@@ -63,11 +63,26 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     ``z`` and ``log_prob`` are those of the applied action, so PPO's ratio is of what was
     applied. Transition values are the critic's outputs (standardised under
     ``value_norm``); truncation values are returns (de-standardised).
+    Under ``ppo_config.perception`` environment e senses at level e % L: the policy (its
+    stored graph, so the loss too) reads each agent's sensed view, drawn from the
+    environment's history of true states (``runner.algo_state["history"]``, restarted
+    with the episode); the dynamics, rewards and the truncation bootstrap's critic read
+    the true state (a critic may be centralised: it only shapes advantages).
     Returns (runner, Transition [T, E], episode summaries [T, E] dict).
     """
     sampler = NoiseSampler(runner.net_params, policy_config)
     # One environment's step, vmapped: the tables once, the policy on them, env.step.
-    step = jax.vmap(lambda noise, s: policy_step(noise, s, env_params, sampler))
+    step = jax.vmap(lambda noise, s, sensed: policy_step(noise, s, env_params, sampler,
+                                                         sensed))
+    sensing = bool(ppo_config.perception)
+    if sensing:
+        num_envs = runner.env_state.positions.shape[0]
+        levels = perception.stack_levels(ppo_config.perception)
+        levels = jax.tree.map(
+            lambda x: x[jnp.arange(num_envs) % len(ppo_config.perception)], levels)
+        sense = jax.vmap(perception.perceive)
+        delay = perception_history(ppo_config) - 1
+        restart_history = jax.vmap(lambda p, v: perception.init_history(p, v, delay))
     value_of = jax.vmap(lambda s: policy.apply_graph(
         runner.net_params, policy_graph(s, env_params, policy_config), policy_config))
     agent_mask = env_params.agent_mask
@@ -77,7 +92,12 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
                  if ppo_config.value_norm else (lambda v: v))
 
     def one_step(carry, _):
-        state, stats, key, held = carry
+        state, stats, key, held, history = carry
+        sensed = None
+        if sensing:  # a split of its own, so that runs without perception are unchanged
+            key, key_sense = jax.random.split(key)
+            sensed = sense(jax.random.split(key_sense, state.positions.shape[0]), history,
+                           state.obstacles, levels)
         key, key_action, key_reset = jax.random.split(key, 3)
         # The E x N x A normal draws of the sampled actions, from one key.
         noise = jax.random.normal(key_action, state.positions.shape[:2]
@@ -85,7 +105,7 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         if hold > 1:  # redrawn every `hold` steps of each environment's clock
             noise = jnp.where((state.t % hold == 0)[:, None, None], noise, held)
             held = noise
-        result = step(noise, state)
+        result = step(noise, state, sensed)
         next_state, reward, done, info = result.state, result.reward, result.done, result.info
         graph, decision = result.graph, result.decision
         out, z, log_prob = decision.output, decision.z, decision.log_prob
@@ -107,18 +127,28 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
         stats, episode = track_episodes(stats, state, next_state, reward, done, info,
                                         env_params)
         next_state, stats = restart_done(key_reset, next_state, stats, done, env_params)
+        if sensing:  # the newest true state in; a restarted episode starts a new history
+            pushed = jax.vmap(perception.push_history)(history, next_state.positions,
+                                                       next_state.velocities)
+            fresh = restart_history(next_state.positions, next_state.velocities)
+            history = jax.tree.map(
+                lambda new, old: jnp.where(done.reshape((-1,) + (1,) * (new.ndim - 1)),
+                                           new, old), fresh, pushed)
 
         transition = Transition(
             state=state, graph=graph, z=z, log_prob=log_prob, value=out.value,
             team_value=out.team_value, reward=reward * ppo_config.reward_scale,
             active=active, end=end, episode_end=done, truncation_value=truncation_value,
             team_truncation_value=team_truncation_value)
-        return (next_state, stats, key, held), (transition, episode)
+        return (next_state, stats, key, held, history), (transition, episode)
 
-    carry = (runner.env_state, runner.stats, runner.key, runner.algo_state.get("noise"))
-    (env_state, stats, key, held), (transitions, episodes) = jax.lax.scan(
+    carry = (runner.env_state, runner.stats, runner.key, runner.algo_state.get("noise"),
+             runner.algo_state.get("history"))
+    (env_state, stats, key, held, history), (transitions, episodes) = jax.lax.scan(
         one_step, carry, None, length=ppo_config.num_steps)
     runner = runner.replace(env_state=env_state, stats=stats, key=key)
     if hold > 1:
         runner = runner.replace(algo_state={**runner.algo_state, "noise": held})
+    if sensing:
+        runner = runner.replace(algo_state={**runner.algo_state, "history": history})
     return runner, transitions, episodes

@@ -9,7 +9,7 @@ from flax import struct
 
 from jcbf import policies as policy
 from jcbf.config import PolicyConfig, PPOConfig
-from jcbf.model import env
+from jcbf.model import env, perception
 from jcbf.train.episodes import zero_stats
 from jcbf.train.ppo import value_norm
 from jcbf.train.state import RunnerState, actor_critic_labels
@@ -70,14 +70,27 @@ def make_optimizer(config: PPOConfig) -> optax.GradientTransformation:
 def init_algo_state(key: jax.Array, env_state: env.EnvState, config: PPOConfig,
                     policy_config: PolicyConfig = PolicyConfig()) -> dict:
     """RunnerState.algo_state of PPO's options: running return statistics
-    (:mod:`jcbf.train.ppo.value_norm`) and the first held noise draws [E, N, A]."""
+    (:mod:`jcbf.train.ppo.value_norm`), the first held noise draws [E, N, A], and under
+    ``config.perception`` each environment's history of true states (a
+    :class:`jcbf.model.perception.History` [E, D + 1, N, 2])."""
     algo_state = {}
     if config.value_norm:
         algo_state.update(value_norm.init())
     if config.noise_hold > 1:
         algo_state["noise"] = jax.random.normal(
             key, env_state.positions.shape[:2] + (policy.action_size(policy_config),))
+    if config.perception:
+        # The last true states each environment's perception levels may read (delays).
+        algo_state["history"] = jax.vmap(
+            lambda p, v: perception.init_history(p, v, perception_history(config) - 1))(
+                env_state.positions, env_state.velocities)
     return algo_state
+
+
+def perception_history(config: PPOConfig) -> int:
+    """How many past true states training under perception keeps: the largest delay
+    of ``config.perception`` + 1."""
+    return max(level.delay for level in config.perception) + 1
 
 
 def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig,
