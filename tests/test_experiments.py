@@ -654,3 +654,32 @@ def test_failure_and_stability_scripts_run_at_quick_scale(tmp_path):
     pytest.importorskip("pyrvo")
     assert _script("orca_baseline").main(["--quick", "--scenarios", "cross",
                                           "--out", str(tmp_path / "r")]) == 0
+
+
+def test_sensing_margin_choice_by_hand():
+    """The fixed CBF's margin: no collision deeper than 1 mm on the search seeds, then
+    the highest episode success, the smallest margin on ties; None if all collide."""
+    choose = _script("sensing").choose_margin
+    score = lambda success, deep: {"episode_success": success, "deep_collisions": deep}
+    assert choose([score(0.9, 2.0), score(0.5, 0.0), score(0.7, 0.0), score(0.7, 0.0)]) == 2
+    assert choose([score(0.9, 1.0), score(0.8, 0.5)]) is None
+    assert choose([score(0.0, 0.0), score(0.0, 0.0)]) == 0
+
+
+@pytest.mark.slow
+def test_sensing_script_quick(tmp_path):
+    """experiments/sensing.py --quick on a two-update run trained under noisy sensing with
+    a learned margin: both rows, the margin search, one table."""
+    import dataclasses as dc
+
+    from jcbf.config import PerceptionConfig
+    config = dc.replace(CONFIG, ppo=dc.replace(CONFIG.ppo, perception=(
+        PerceptionConfig(position_noise=0.01, delay=2),)), policy=dc.replace(
+        CONFIG.policy, outputs=("gains", "margin")))
+    ex.train_or_load(config, SCENARIO, tmp_path / "runs" / "seed0", progress=False)
+    assert _script("sensing").main(["--runs", str(tmp_path / "runs"), "--scenario", "poc",
+                                    "--quick", "--out", str(tmp_path / "out")]) == 0
+    results = _json(tmp_path / "out" / "results.json")
+    assert results["online"]["policy_outputs"] == ["gains", "margin"]
+    assert len(results["fixed"]["margin_search"]) == 5
+    assert "ratio deployed / perfect" in (tmp_path / "out" / "table.md").read_text()
