@@ -59,7 +59,10 @@ def senses(p, q, radius=0.0):
     return math.dist(p, q) - radius <= SIGMA
 
 
-@pytest.mark.parametrize("solver", SOLVERS)
+# Decentralisation is a property of the rows each agent builds; the exact solver's run is
+# in make test, BoxOSQP's (the reference, which solves the same rows) in make test-slow.
+@pytest.mark.parametrize("solver", [pytest.param(s, marks=pytest.mark.slow) if s == "osqp"
+                                    else s for s in SOLVERS])
 @settings(max_examples=12, deadline=None)
 @given(p0=st.tuples(st.floats(-1, 1), st.floats(-1, 1)),
        near_agent=st.tuples(st.floats(0.4, 1.9), angle),

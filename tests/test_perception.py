@@ -54,8 +54,11 @@ def assert_same(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-@pytest.mark.parametrize("make_policy", [lambda: FixedCBF(THETA[0]), online_policy],
-                         ids=["fixed", "online-sampled"])
+# The online case runs the same QP rows on the sensed view as the fixed one, and the
+# policy's graph too; the fixed case alone is in make test-slow.
+@pytest.mark.parametrize("make_policy", [
+    pytest.param(lambda: FixedCBF(THETA[0]), marks=pytest.mark.slow), online_policy],
+    ids=["fixed", "online-sampled"])
 def test_level_zero_changes_nothing_bit_for_bit(make_policy):
     policy = make_policy()
     assert PerceptionConfig().perfect

@@ -123,6 +123,7 @@ def test_solution_is_feasible_and_multipliers_nonnegative(agreement_sample):
     assert np.all(lam[~solved] == 0) and np.all(x[~solved] == 0)
 
 
+@pytest.mark.slow  # the second solver: make test keeps the Clarabel agreement and KKT checks
 def test_u_matches_osqp():
     """Wherever OSQP at a tight tolerance reports solved; a few hundred instances."""
     problems = random_problems(np.random.default_rng(7), NUM_OSQP)

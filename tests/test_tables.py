@@ -100,7 +100,9 @@ def test_capped_rows_equal_all_rows_when_nothing_is_dropped():
                                run(jax.random.PRNGKey(3), forced).positions, atol=1e-4)
 
 
-@pytest.mark.parametrize("backend", ["dense", "cells"])
+# The cells backend gives the dense backend's tables (tests/test_neighbours.py,
+# test_backends_agree_with_each_other_and_with_graph), so its run is in make test-slow.
+@pytest.mark.parametrize("backend", ["dense", pytest.param("cells", marks=pytest.mark.slow)])
 def test_capped_decentralisation(backend):
     """With K_a = 2, agent 0 keeps agents 1 and 2: moving agent 3 (inside sigma, beyond
     the 2nd) or agent 4 (outside sigma) changes nothing of agent 0's control or of the
