@@ -75,7 +75,9 @@ FLAGS = {"num_steps": "--reference-steps", "baseline_path": "--baseline",
 # Full sizes (make bench) and --quick sizes (tests, CI smoke). None = not applicable.
 SIZES = {
     "full": {"envs": "1,64,1024,4096", "steps": 100, "osqp_envs": "1,64", "osqp_steps": 10,
-             "policy_envs": None, "reference_steps": 20, "train_envs": "64,256",
+             "policy_envs": None, "reference_steps": 20,
+             # The default PPOConfig's E and 4 x that (T is the default's too).
+             "train_envs": f"{PPOConfig().num_envs},{4 * PPOConfig().num_envs}",
              "repeats": 3, "batches": ",".join(map(str, QP_BATCHES)),
              "osqp_batches": ",".join(map(str, OSQP_BATCHES))},
     "quick": {"envs": "1,4", "steps": 5, "osqp_envs": "1", "osqp_steps": 2,
@@ -230,11 +232,14 @@ def _add_env(parser: argparse.ArgumentParser) -> None:
 def _add_train(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--train-envs", default=None,
                         help="num_envs of the timed PPO updates; the first is profiled and "
-                             "its memory reported (default: 64,256, i.e. the default "
-                             "PPOConfig and one larger E; quick: 4 with a tiny config)")
+                             "its memory reported (default: "
+                             f"{PPOConfig().num_envs},{4 * PPOConfig().num_envs}, i.e. the "
+                             "default PPOConfig's E and 4 x that; quick: 4 with a tiny "
+                             "config)")
     parser.add_argument("--train-steps", default=None,
                         help="num_steps T of those updates: one value for all, or one per "
-                             "--train-envs entry (default: the PPOConfig's, 128; quick 8)")
+                             "--train-envs entry (default: the PPOConfig's, "
+                             f"{PPOConfig().num_steps}; quick 8)")
     parser.add_argument("--train-objective", choices=OBJECTIVES, default=None,
                         help="PPOConfig.objective of those updates (default: the "
                              "PPOConfig's)")
