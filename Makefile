@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-slow lint bench perf-baseline train figures gifs experiments clean
+.PHONY: install test test-slow lint bench perf-baseline train figures gifs experiments sensing clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -49,12 +49,12 @@ TRAIN_FLAGS ?=
 train: $(STAMP)
 	$(PY) -m jcbf.train --scenario poc --out $(RUN_DIR) $(TRAIN_FLAGS)
 
-## Scenario pictures and the fixed-CBF (1, 1) table and rollouts shown in the README.
+## Scenario pictures and the fixed-CBF (1, 1) table and rollouts shown in docs/scenarios.md.
 figures: $(STAMP)
 	$(PY) experiments/fixed_cbf.py --seeds 5 --solver exact --docs docs
 	$(PY) experiments/fixed_cbf.py --seeds 5 --solver osqp --out results/fixed_cbf_osqp
 
-## The README's animations (docs/viewer/): the online CBF of a trained run (GIF_RUN, by
+## The animations of docs/viewer.md (docs/viewer/): the online CBF of a trained run (GIF_RUN, by
 ## default a narrow_passage run of experiments/ablation.py) and the best collision-free
 ## fixed CBF of a grid search, on narrow_passage and singularity_collinear, all on seed 1000 (the
 ## sweep's first seed; the searches use seeds 1000..1019, never the test seeds 0..19).
@@ -73,12 +73,12 @@ gifs: $(STAMP)
 	  || exit 1; \
 	done
 
-## The paper's experiments (Figs. 2, 4, 5), tested fairly (README, Results): every fixed
+## The paper's experiments (Figs. 2, 4, 5), tested fairly (docs/results.md): every fixed
 ## CBF is grid-searched on seeds 1000..1019 and every method tested on seeds 0..19; each
 ## learned row trains 3 seeds (80 updates of 1,024 x 8 steps) with learning curves on the
 ## search seeds. Then the box-bound check of the singularity, the robustness to sensing
 ## (which plays the runs trained above), the failure analysis (basin maps, the ordering
-## passage, ORCA searched and tested; README, Why agents fail) and results/summary.md.
+## passage, ORCA searched and tested; docs/results.md, Why agents fail) and results/summary.md.
 ## The feasibility and generalisation tables carry a searched ORCA row (pyrvo is installed
 ## by make; without it the row is skipped with one line). Trained runs are kept in
 ## results/<experiment>/.../run/seed<k> and reused by the next `make experiments`.
@@ -93,7 +93,23 @@ experiments: $(STAMP)
 	$(PY) experiments/basins.py --out results/basins
 	$(PY) experiments/ordering.py --out results/ordering
 	$(PY) experiments/orca_baseline.py --out results/orca
+	$(MAKE) sensing
 	$(PY) experiments/summary.py --results results
+
+## A robot that survives real sensing (issue 27; docs/robot.md): the online CBF with a
+## learned margin trained under 1 cm of position noise and a 2-step delay on
+## generalization, 3 seeds of the default 150 updates (about 8 min each on 2 cores), then
+## tested at that sensing and at perfect sensing against the fixed CBF with its best margin.
+SENSING := noise=0.01,delay=2
+sensing: $(STAMP)
+	for seed in 0 1 2; do \
+	  test -f results/sensing/margin/seed$$seed/checkpoints/150/_CHECKPOINT_METADATA || \
+	  $(PY) -m jcbf.train --scenario generalization --seed $$seed --perception "$(SENSING)" \
+	    --policy-outputs gains,margin --eval-episodes 0 --no-progress \
+	    --out results/sensing/margin/seed$$seed || exit 1; \
+	done
+	$(PY) experiments/sensing.py --runs results/sensing/margin --deploy "$(SENSING)" \
+	  --out results/sensing
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis .cache
