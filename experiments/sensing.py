@@ -2,7 +2,7 @@
 sensing it is deployed with, against the fixed CBF with its best margin, on one table.
 
     python experiments/sensing.py [--runs results/sensing/margin] [--scenario generalization]
-        [--deploy noise=0.01,delay=2] [--margins 0,0.02,0.05,0.1,0.15] [--seeds 20]
+        [--deploy noise=0.01,delay=2] [--margins 0,0.01,0.02,0.05,0.1,0.15] [--seeds 20]
         [--search-first-seed 1000] [--out results/sensing] [--quick]
 
 The runs (``--runs``: a folder of ``seed<k>`` run folders, or one run) are trained by
@@ -14,6 +14,10 @@ perfect sensing (its own noise-free success, the goal's denominator):
 
 * ``online``: every training seed's last checkpoint, mean action (with its learned
   margin, if the run's head has one); mean ± std across training seeds;
+* ``online + floor``: the same policies with a fixed floor added to the margin
+  (PerceptionConfig.margin, in every agent's own rows), chosen as the fixed CBF's margin
+  is, over ``--margins`` on the search seeds at the deployed sensing (the mean over the
+  training seeds scores each floor);
 * ``fixed``: the best collision-free fixed CBF of the 10 x 10 grid (searched with perfect
   sensing on the search seeds 1000..), then its best margin: every margin of
   ``--margins`` plays the search seeds at the deployed sensing, and the margin with no
@@ -52,7 +56,7 @@ from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
 
 METRICS = ("episode_success", "success", "deep_collisions", "collisions", "spl",
            "min_clearance")
-MARGINS = (0.0, 0.02, 0.05, 0.1, 0.15)
+MARGINS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.15)
 QUICK = {"seeds": 2, "grid": (2, 2), "max_steps": 20}
 
 
@@ -112,6 +116,31 @@ def experiment(runs: Path, scenario_name: str, deploy: PerceptionConfig, margins
                           "policy_outputs": list(policies[0].policy.outputs),
                           "deployed": summary(online, 0), "perfect": summary(online, 1)}}
 
+    with_floor = perception.stack_levels([dataclasses.replace(deploy, margin=float(m))
+                                          for m in margins])
+    ex.log(f"online + floor: {len(margins)} floors on the search seeds")
+    searched = [play(OnlineCBF(net_params=p.net_params, env_params=params, config=p.policy),
+                     params, search_seeds, with_floor) for p in policies]
+    floor_scores = [{m: float(np.mean([s[m][k].mean() for s in searched])) for m in METRICS}
+                    for k in range(len(margins))]
+    chosen = choose_margin(floor_scores)
+    entry = {"runs": results["online"]["runs"], "policy_outputs":
+             results["online"]["policy_outputs"],
+             "margin_search": [{"margin": float(m), **s} for m, s in
+                               zip(margins, floor_scores, strict=True)],
+             "margin": None if chosen is None else float(margins[chosen])}
+    if chosen is not None:
+        floor = float(margins[chosen])
+        levels = perception.stack_levels([dataclasses.replace(deploy, margin=floor),
+                                          PerceptionConfig(margin=floor)])
+        ex.log(f"online + floor {floor:g} m on the test seeds")
+        played = [play(OnlineCBF(net_params=p.net_params, env_params=params,
+                                 config=p.policy), params, test_seeds, levels)
+                  for p in policies]
+        entry.update(deployed=summary(played, 0), perfect=summary(played, 1),
+                     noise_free=results["online"]["perfect"])
+    results["online_floor"] = entry
+
     result, by_rank = ex.fixed.search_grid(scenario, grid, search_seeds, controller,
                                            max_steps)
     index = by_rank["collision-free"]
@@ -150,8 +179,14 @@ def table(results: dict, deploy_text: str) -> str:
                        else "")
 
     online, fixed = results["online"], results["fixed"]
+    floor = results.get("online_floor", {})
     rows = [("online CBF, trained under the deployed sensing "
              f"(outputs {', '.join(online['policy_outputs'])})", online)]
+    if floor:
+        value = floor["margin"]
+        text = "none collision-free" if value is None else f"{value:g} m"
+        rows.append((f"the same + a fixed floor of {text} (chosen on the search seeds)",
+                     floor))
     if fixed.get("cbf_params") is not None:
         margin = fixed["margin"]
         rows.append((f"fixed CBF {tuple(round(v, 3) for v in fixed['cbf_params'])}, best "
@@ -165,20 +200,24 @@ def table(results: dict, deploy_text: str) -> str:
     for label, entry in rows:
         ratio = "-"
         if "deployed" in entry:
+            # The denominator: the policy's own noise-free success (for the floor row, the
+            # same policies without the floor: the stricter of the two).
+            free = entry.get("noise_free", entry["perfect"])
             per_d = np.array(entry["deployed"]["episode_success"]["per_policy"])
-            per_p = np.array(entry["perfect"]["episode_success"]["per_policy"])
+            per_p = np.array(free["episode_success"]["per_policy"])
             ratio = (f"{per_d.mean() / per_p.mean():.2f}" if per_p.mean() > 0 else "-")
         lines.append(f"| {label} | {cell(entry, 'deployed', 'episode_success')} | "
                      f"{cell(entry, 'deployed', 'deep_collisions')} | "
                      f"{cell(entry, 'deployed', 'spl')} | "
                      f"{cell(entry, 'deployed', 'min_clearance', '{:.3f}')} | "
                      f"{cell(entry, 'perfect', 'episode_success')} | {ratio} |")
-    if fixed.get("margin_search"):
-        lines += ["", "The fixed CBF's margin search (search seeds, deployed sensing):", "",
-                  "| margin (m) | episode success | deep collisions / episode |",
-                  "|---|---|---|"]
-        lines += [f"| {s['margin']:g} | {s['episode_success']:.2f} | "
-                  f"{s['deep_collisions']:.2f} |" for s in fixed["margin_search"]]
+    for what, entry in (("The fixed CBF's margin", fixed), ("The online CBF's floor", floor)):
+        if entry.get("margin_search"):
+            lines += ["", f"{what} search (search seeds, deployed sensing):", "",
+                      "| margin (m) | episode success | deep collisions / episode |",
+                      "|---|---|---|"]
+            lines += [f"| {s['margin']:g} | {s['episode_success']:.2f} | "
+                      f"{s['deep_collisions']:.2f} |" for s in entry["margin_search"]]
     return "\n".join(lines) + "\n"
 
 

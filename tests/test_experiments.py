@@ -681,5 +681,6 @@ def test_sensing_script_quick(tmp_path):
                                     "--quick", "--out", str(tmp_path / "out")]) == 0
     results = _json(tmp_path / "out" / "results.json")
     assert results["online"]["policy_outputs"] == ["gains", "margin"]
-    assert len(results["fixed"]["margin_search"]) == 5
+    assert len(results["fixed"]["margin_search"]) == 6
+    assert len(results["online_floor"]["margin_search"]) == 6
     assert "ratio deployed / perfect" in (tmp_path / "out" / "table.md").read_text()
