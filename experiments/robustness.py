@@ -38,7 +38,6 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from jcbf import paper as ex
@@ -51,8 +50,6 @@ from jcbf.config import ControllerConfig, PerceptionConfig
 from jcbf.model import env, perception
 from jcbf.plot.style import new_figure, save_png
 from jcbf.policies import FixedCBF, OnlineCBF
-from jcbf.rollout.runner import compiled_perception_episodes
-from jcbf.rollout.scan import episode_keys
 from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
 
 SCENARIOS = ("generalization", "narrow_passage")
@@ -97,20 +94,12 @@ def level_name(model: str, value: float, config: PerceptionConfig) -> str:
 
 def run_dirs(path: Path) -> list[Path]:
     """A run folder, or the seed<k> run folders of a learned row."""
-    if (path / "config.json").exists():
-        return [path]
-    seeds = sorted(p for p in path.glob("seed*") if (p / "config.json").exists())
-    if not seeds:
-        raise InputError(f"--online: '{path}' is neither a run folder nor a folder of "
-                         "seed<k> run folders")
-    return seeds
+    return ex.seed_run_dirs(path, "--online")
 
 
 def play(policy, params, seeds, levels) -> dict[str, np.ndarray]:
     """metric -> [L, S] of one policy at every level."""
-    _, per_episode = compiled_perception_episodes(episode_keys(seeds), params, policy,
-                                                  int(params.max_steps), levels)
-    return {k: np.asarray(v, np.float64) for k, v in jax.device_get(per_episode).items()}
+    return ex.perception_metrics(policy, params, seeds, levels)
 
 
 def best_fixed(scenario, controller: ControllerConfig, search_seeds, grid, max_steps):

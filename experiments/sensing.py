@@ -38,7 +38,6 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from jcbf import paper as ex
@@ -50,8 +49,6 @@ from jcbf.common.validate import check_int
 from jcbf.config import PerceptionConfig
 from jcbf.model import env, perception
 from jcbf.policies import FixedCBF, OnlineCBF
-from jcbf.rollout.runner import compiled_perception_episodes
-from jcbf.rollout.scan import episode_keys
 from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
 
 METRICS = ("episode_success", "success", "deep_collisions", "collisions", "spl",
@@ -61,22 +58,12 @@ QUICK = {"seeds": 2, "grid": (2, 2), "max_steps": 20}
 
 
 def run_dirs(path: Path) -> list[Path]:
-    """A run folder, or the seed<k> run folders of a learned row."""
-    if (path / "config.json").exists():
-        return [path]
-    seeds = sorted(p for p in path.glob("seed*") if (p / "config.json").exists())
-    if not seeds:
-        raise InputError(f"--runs: '{path}' is neither a run folder nor a folder of "
-                         "seed<k> run folders")
-    return seeds
+    return ex.seed_run_dirs(path, "--runs")
 
 
 def play(policy, params, seeds, levels) -> dict[str, np.ndarray]:
     """metric -> [L, S] of one policy at every level of `levels` (stacked)."""
-    _, per_episode = compiled_perception_episodes(episode_keys(seeds), params, policy,
-                                                  int(params.max_steps), levels)
-    return {k: np.asarray(v, np.float64) for k, v in jax.device_get(per_episode).items()
-            if k in METRICS}
+    return ex.perception_metrics(policy, params, seeds, levels, METRICS)
 
 
 def summary(per_policy: list[dict[str, np.ndarray]], level: int) -> dict:

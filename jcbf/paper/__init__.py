@@ -40,6 +40,7 @@ from jcbf.paper.methods import (
     evaluate_random,
     evaluation_from_sweep,
     experiment_env_params,
+    perception_metrics,
     write_evaluation,
 )
 from jcbf.paper.reports import (
@@ -64,7 +65,7 @@ from jcbf.paper.reports import (
     trace_extremes,
     write_overall_summary,
 )
-from jcbf.paper.runs import TrainedPolicy, load_run, log, train_or_load
+from jcbf.paper.runs import TrainedPolicy, load_run, log, seed_run_dirs, train_or_load
 from jcbf.paper.scale import CPU_SCALE, QUICK_SCALE, Scale, train_config
 from jcbf.paper.seeds import (
     SEARCH_FIRST_SEED,
@@ -88,6 +89,7 @@ __all__ = [
     "evaluate_orca", "evaluate_random", "evaluation_from_sweep", "experiment_env_params",
     "format_cbf_params",
     "format_mean_std", "jsonable", "load_run", "log", "markdown_table", "method_results",
-    "methods_table", "metric_label", "metric_table_rows", "trace_extremes", "train_config",
+    "methods_table", "metric_label", "metric_table_rows", "perception_metrics",
+    "seed_run_dirs", "trace_extremes", "train_config",
     "train_or_load", "write_evaluation", "write_json", "write_overall_summary", "write_text",
 ]

@@ -25,8 +25,8 @@ from jcbf.model import env
 from jcbf.paper.runs import TrainedPolicy
 from jcbf.policies import RANDOM_CBF_PERIOD
 from jcbf.rollout import metrics
-from jcbf.rollout.runner import online_episodes, random_episodes
-from jcbf.rollout.scan import Trajectory, to_record
+from jcbf.rollout.runner import compiled_perception_episodes, online_episodes, random_episodes
+from jcbf.rollout.scan import Trajectory, episode_keys, to_record
 from jcbf.scenarios import Scenario
 from jcbf.sweep import SweepResult, run_sweep
 
@@ -167,3 +167,14 @@ def write_evaluation(ev: Evaluation, out_dir: str | Path, meta: Mapping | None =
     return write_evaluation_folder(ev.trajectories, ev.metrics, ev.env_params, ev.seeds,
                                    Path(out_dir), meta, figures, ev.wall_s,
                                    record_keys=record_keys)
+
+
+def perception_metrics(policy, params: env.EnvParams, seeds: Sequence[int], levels,
+                       keep: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """metric -> [L, S] (float64) of one policy on the seeds at every perception level
+    of `levels` (stacked :class:`jcbf.model.perception.PerceptionParams`), in one
+    compiled program; `keep`: the metrics to return (default all)."""
+    _, per_episode = compiled_perception_episodes(episode_keys(seeds), params, policy,
+                                                  int(params.max_steps), levels)
+    return {k: np.asarray(v, np.float64) for k, v in jax.device_get(per_episode).items()
+            if keep is None or k in keep}

@@ -123,3 +123,16 @@ def train_or_load(config: TrainConfig, scenario: Scenario, run_dir: str | Path,
     return TrainedPolicy(run_dir=run_dir, config=config,
                          net_params=jax.device_get(runner.net_params), policy=config.policy,
                          step=config.updates, source="resumed" if resume else "trained")
+
+
+def seed_run_dirs(path: str | Path, flag: str) -> list[Path]:
+    """A run folder, or the ``seed<k>`` run folders of a learned row (as the experiments
+    write them), in seed order; InputError naming `flag` when it is neither."""
+    path = Path(path)
+    if (path / "config.json").exists():
+        return [path]
+    seeds = sorted(p for p in path.glob("seed*") if (p / "config.json").exists())
+    if not seeds:
+        raise InputError(f"{flag}: '{path}' is neither a run folder nor a folder of "
+                         "seed<k> run folders")
+    return seeds
