@@ -222,8 +222,9 @@ class RobotController:
         return lambda obs, base: core.online_command(net_params, obs, base, config)
 
     def packed_call(self):
-        """The compiled ``flat [7 + 6K + 4M] float32 -> [9] float32`` command
-        (:func:`jcbf.robot.core.packed_command`), compiled ahead of time on first use."""
+        """The compiled ``flat [7 + 6K + 4M] float32 -> [9 + X] float32`` command (X: the
+        policy's declared outputs; :func:`jcbf.robot.core.packed_command`), compiled
+        ahead of time on first use."""
         if self._packed_call is None:
             # The weights and the model's constants are closed over (constants of the
             # program), so a call passes one array: nothing else to flatten or transfer.
