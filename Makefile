@@ -99,7 +99,8 @@ experiments: $(STAMP)
 ## A robot that survives real sensing (issue 27; docs/robot.md): the online CBF with a
 ## learned margin trained under 1 cm of position noise and a 2-step delay on
 ## generalization, 3 seeds of the default 150 updates (about 8 min each on 2 cores), then
-## tested at that sensing and at perfect sensing against the fixed CBF with its best margin.
+## tested at that sensing and at perfect sensing against the fixed CBF with its best margin;
+## then the same with a collision penalty of 50 and a margin bound of 0.15 m (results/sensing_p50).
 SENSING := noise=0.01,delay=2
 sensing: $(STAMP)
 	for seed in 0 1 2; do \
@@ -110,6 +111,15 @@ sensing: $(STAMP)
 	done
 	$(PY) experiments/sensing.py --runs results/sensing/margin --deploy "$(SENSING)" \
 	  --out results/sensing
+	for seed in 0 1 2; do \
+	  test -f results/sensing/margin_p50/seed$$seed/checkpoints/150/_CHECKPOINT_METADATA || \
+	  $(PY) -m jcbf.train --scenario generalization --seed $$seed --perception "$(SENSING)" \
+	    --policy-outputs gains,margin --margin-max 0.15 --collision-penalty 50 \
+	    --eval-episodes 0 --no-progress --out results/sensing/margin_p50/seed$$seed \
+	    || exit 1; \
+	done
+	$(PY) experiments/sensing.py --runs results/sensing/margin_p50 --deploy "$(SENSING)" \
+	  --out results/sensing_p50
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis .cache
