@@ -87,6 +87,32 @@ def choose_margin(scores: list[dict]) -> int | None:
     return max(ok, key=lambda k: (scores[k]["episode_success"], -k))
 
 
+def margin_row(policies, params, deploy: PerceptionConfig, margins, search_seeds,
+               test_seeds) -> dict:
+    """One method's best margin and its test: every margin of `margins` added (to every
+    agent's own rows) at the deployed sensing on the search seeds, scored by the mean over
+    `policies` (training seeds) and chosen by :func:`choose_margin`; then the chosen one
+    on the test seeds, deployed and at perfect sensing. Keys margin_search, margin, and
+    deployed / perfect (summaries across policies) when a margin qualifies."""
+    with_margin = perception.stack_levels([dataclasses.replace(deploy, margin=float(m))
+                                           for m in margins])
+    searched = [play(policy, params, search_seeds, with_margin) for policy in policies]
+    scores = [{m: float(np.mean([s[m][k].mean() for s in searched])) for m in METRICS}
+              for k in range(len(margins))]
+    chosen = choose_margin(scores)
+    entry = {"margin_search": [{"margin": float(m), **s} for m, s in
+                               zip(margins, scores, strict=True)],
+             "margin": None if chosen is None else float(margins[chosen])}
+    if chosen is not None:
+        margin = entry["margin"]
+        levels = perception.stack_levels([dataclasses.replace(deploy, margin=margin),
+                                          PerceptionConfig(margin=margin)])
+        ex.log(f"margin {margin:g} m on the test seeds")
+        played = [play(policy, params, test_seeds, levels) for policy in policies]
+        entry.update(deployed=summary(played, 0), perfect=summary(played, 1))
+    return entry
+
+
 def experiment(runs: Path, scenario_name: str, deploy: PerceptionConfig, margins,
                test_seeds, search_seeds, grid, max_steps) -> dict:
     scenario = get_scenario(scenario_name)
@@ -103,29 +129,14 @@ def experiment(runs: Path, scenario_name: str, deploy: PerceptionConfig, margins
                           "policy_outputs": list(policies[0].policy.outputs),
                           "deployed": summary(online, 0), "perfect": summary(online, 1)}}
 
-    with_floor = perception.stack_levels([dataclasses.replace(deploy, margin=float(m))
-                                          for m in margins])
     ex.log(f"online + floor: {len(margins)} floors on the search seeds")
-    searched = [play(OnlineCBF(net_params=p.net_params, env_params=params, config=p.policy),
-                     params, search_seeds, with_floor) for p in policies]
-    floor_scores = [{m: float(np.mean([s[m][k].mean() for s in searched])) for m in METRICS}
-                    for k in range(len(margins))]
-    chosen = choose_margin(floor_scores)
-    entry = {"runs": results["online"]["runs"], "policy_outputs":
-             results["online"]["policy_outputs"],
-             "margin_search": [{"margin": float(m), **s} for m, s in
-                               zip(margins, floor_scores, strict=True)],
-             "margin": None if chosen is None else float(margins[chosen])}
-    if chosen is not None:
-        floor = float(margins[chosen])
-        levels = perception.stack_levels([dataclasses.replace(deploy, margin=floor),
-                                          PerceptionConfig(margin=floor)])
-        ex.log(f"online + floor {floor:g} m on the test seeds")
-        played = [play(OnlineCBF(net_params=p.net_params, env_params=params,
-                                 config=p.policy), params, test_seeds, levels)
-                  for p in policies]
-        entry.update(deployed=summary(played, 0), perfect=summary(played, 1),
-                     noise_free=results["online"]["perfect"])
+    nets = [OnlineCBF(net_params=p.net_params, env_params=params, config=p.policy)
+            for p in policies]
+    entry = margin_row(nets, params, deploy, margins, search_seeds, test_seeds)
+    entry.update(runs=results["online"]["runs"],
+                 policy_outputs=results["online"]["policy_outputs"])
+    if "deployed" in entry:
+        entry["noise_free"] = results["online"]["perfect"]
     results["online_floor"] = entry
 
     result, by_rank = ex.fixed.search_grid(scenario, grid, search_seeds, controller,
@@ -135,23 +146,10 @@ def experiment(runs: Path, scenario_name: str, deploy: PerceptionConfig, margins
         results["fixed"] = {"cbf_params": None}
         return results
     theta = np.asarray(result.grid[index], np.float32)
-    fixed = FixedCBF(theta)
-    with_margin = [dataclasses.replace(deploy, margin=float(m)) for m in margins]
     ex.log(f"fixed {ex.format_cbf_params(theta)}: {len(margins)} margins on the search seeds")
-    search = play(fixed, params, search_seeds, perception.stack_levels(with_margin))
-    scores = [{m: float(search[m][k].mean()) for m in METRICS} for k in range(len(margins))]
-    chosen = choose_margin(scores)
     entry = {"cbf_params": theta.tolist(),
-             "margin_search": [{"margin": float(m), **s} for m, s in zip(margins, scores,
-                                                                          strict=True)],
-             "margin": None if chosen is None else float(margins[chosen])}
-    if chosen is not None:
-        margin = float(margins[chosen])
-        levels = perception.stack_levels([dataclasses.replace(deploy, margin=margin),
-                                          PerceptionConfig(margin=margin)])
-        ex.log(f"fixed with its best margin {margin:g} m on the test seeds")
-        played = play(fixed, params, test_seeds, levels)
-        entry.update(deployed=summary([played], 0), perfect=summary([played], 1))
+             **margin_row([FixedCBF(theta)], params, deploy, margins, search_seeds,
+                          test_seeds)}
     results["fixed"] = entry
     return results
 
