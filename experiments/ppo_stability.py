@@ -171,6 +171,10 @@ VARIANTS = {
                  controller=dataclasses.replace(c.controller, draw_priorities=True))),
     "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0 at the end",
               lambda c: _ppo(target_kl=0.02, lr_decay_updates=c.updates)(c)),
+    # Beyond the gains (issue 26): the policy may also steer its CLF target.
+    "target": ("a learned CLF-target offset, |w| <= 0.5 m (--policy-outputs gains,target)",
+               lambda c: dataclasses.replace(c, policy=dataclasses.replace(
+                   c.policy, outputs=("gains", "target"), target_max=0.5))),
 }
 
 

@@ -38,8 +38,11 @@ NEIGHBOUR_BACKENDS = ("dense", "cells")
 AGGREGATIONS = ("sum", "mean", "attention")
 # What the GNN may output per agent (PolicyConfig.outputs): "gains", the paper's four
 # class-K gains, always first; "margin" (issue 27), a radius margin in [0, margin_max]
-# metres that the agent's own QP rows add to its radius (jcbf.policies.outputs).
-POLICY_OUTPUTS = ("gains", "margin")
+# metres that the agent's own QP rows add to its radius; "target" (issue 26), a 2-D
+# offset w_i, |w_i| <= target_max metres, of the point its CLF row steers to
+# (jcbf.policies.outputs); "share" (issue 26), learned pairwise responsibility shares
+# s_ij + s_ji <= 1 in the reciprocal agent rows (jcbf.policies.shares).
+POLICY_OUTPUTS = ("gains", "margin", "target", "share")
 # The collision penalty of training runs (TrainConfig); the paper's reward (and so
 # ControllerConfig's default) has none. Why: README, Training, "Reward shaping".
 TRAIN_COLLISION_PENALTY = 5.0
@@ -236,8 +239,12 @@ class PolicyConfig:
     # head; ("gains", "margin") adds a learned radius margin, bounded in [0, margin_max]
     # metres, that inflates the agent's radius in its own QP rows (metrics keep the true
     # radii): caution where sensing is poor or neighbours are close, boldness elsewhere.
+    # ("gains", "target") lets the policy steer: the CLF row uses V = ||p_i - (d_i +
+    # w_i)||^2 with |w_i| <= target_max metres; the CBF rows, the box, the reward and
+    # every metric are unchanged (the goal stays d_i).
     outputs: tuple[str, ...] = ("gains",)
     margin_max: float = 0.1
+    target_max: float = 0.5
 
     def __post_init__(self):
         outputs = self.outputs
@@ -251,6 +258,12 @@ class PolicyConfig:
                 "outputs", f"must be 'gains' followed by distinct names of "
                 f"{POLICY_OUTPUTS[1:]}, got {self.outputs!r}")
         check_number("margin_max", self.margin_max, 0.0, inclusive=False)
+        check_number("target_max", self.target_max, 0.0, inclusive=False)
+        if "share" in outputs and self.max_agent_neighbours is not None:
+            raise InputError.for_field(
+                "max_agent_neighbours", "must be None with the 'share' output: a pair's "
+                "shares need both robots' edges to each other (all pairs within sigma), "
+                f"got {self.max_agent_neighbours!r}")
         for name in ("state_dependent_std", "priority_input"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError.for_field(name, f"must be a bool, got "
@@ -293,6 +306,20 @@ def refuse_second_cap(policy: PolicyConfig, prefix: str = "", rows: int | None =
             raise InputError.for_field(
                 f"{prefix}{name}", f"must be None when the QP is {capped}: the tables are "
                 f"the policy's edges too, one cap for both; got {value!r}")
+
+
+def check_share_rows(controller: ControllerConfig, field: str = "outputs") -> None:
+    """Learned shares replace the reciprocal model's 1/2 (jcbf.policies.shares): refuse a
+    controller whose agent rows are not reciprocal, or are capped (a cap may keep j in
+    i's rows and drop i from j's, and the pair's guarantee needs both rows)."""
+    if controller.neighbour_model != "reciprocal":
+        raise InputError.for_field(
+            field, "'share' needs controller.neighbour_model 'reciprocal' (the shares "
+            f"replace its 1/2), got {controller.neighbour_model!r}")
+    if controller.qp_agent_rows is not None:
+        raise InputError.for_field(
+            field, "'share' needs every agent row (controller.qp_agent_rows None): both "
+            f"robots of a pair must keep their rows, got {controller.qp_agent_rows!r}")
 
 
 def check_single_cap(controller: ControllerConfig, policy: PolicyConfig) -> None:
@@ -486,6 +513,14 @@ class TrainConfig:
             raise InputError.for_field(
                 "ppo.perception", "needs an uncapped QP (qp_agent_rows None): the capped "
                 "tables read the true state")
+        if "share" in self.policy.outputs:
+            check_share_rows(self.controller, "policy.outputs")
+            if self.algo != "apg":
+                raise InputError.for_field(
+                    "policy.outputs", "'share' is trained with algo 'apg' only: the shares "
+                    "are a deterministic function of the pair (both robots must compute "
+                    "the same value), so PPO's likelihood ratio carries no gradient to them; "
+                    "APG's gradient reaches them through the QP")
         if self.policy.priority_input and not self.controller.draw_priorities:
             raise InputError.for_field(
                 "policy.priority_input", "needs controller.draw_priorities = True (the "

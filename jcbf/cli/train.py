@@ -123,13 +123,17 @@ def build_parser() -> argparse.ArgumentParser:
                         help="train under this sensing: noise=0.01,delay=2 (keys noise, "
                              "velocity_noise, delay, drop, fallback, margin), or several "
                              "levels separated by ';' mixed in each batch (default perfect)")
-    parser.add_argument("--policy-outputs", metavar="gains[,margin]",
+    parser.add_argument("--policy-outputs", metavar="gains[,margin][,target]",
                         help="what the GNN outputs per agent: gains (the paper's, default); "
-                             "gains,margin adds a learned radius margin in [0, "
-                             "--margin-max] m for the agent's own QP rows")
+                             "margin adds a learned radius margin in [0, --margin-max] m "
+                             "for the agent's own QP rows; target a learned offset, at most "
+                             "--target-max m long, of the point its CLF row steers to")
     parser.add_argument("--margin-max", type=float,
                         help="bound of the learned margin in metres (default "
                              f"{base.policy.margin_max:g})")
+    parser.add_argument("--target-max", type=float,
+                        help="bound of the learned CLF-target offset in metres (default "
+                             f"{base.policy.target_max:g})")
     levers = parser.add_argument_group(
         "PPO training levers (README, Training; each default keeps the paper's trainer)")
     levers.add_argument("--gamma", type=float, help=f"discount (default {ppo.gamma})")
@@ -243,6 +247,11 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
             raise InputError("--margin-max bounds the learned margin; use it with "
                              "--policy-outputs gains,margin")
         policy_config = dataclasses.replace(policy_config, margin_max=args.margin_max)
+    if args.target_max is not None:
+        if "target" not in policy_config.outputs:
+            raise InputError("--target-max bounds the learned CLF-target offset; use it "
+                             "with --policy-outputs gains,target")
+        policy_config = dataclasses.replace(policy_config, target_max=args.target_max)
     # The configs validate their fields; cli_main names the flag of a field at fault.
     algo = base.algo if args.algo is None else args.algo
     apg_kw = {}

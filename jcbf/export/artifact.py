@@ -151,10 +151,12 @@ def schema_of(controller: RobotController, platforms: Sequence[str],
     """The schema.json content of an artifact of `controller` (see the module docstring)."""
     k, m = controller.max_neighbours, controller.max_obstacles
     declared = output_fields(controller)
-    extra_keys = tuple(sorted(field.key for field in declared))
+    extra_keys = tuple(sorted(core.robot_output_shapes(declared, k)))
+    shapes = dict(extra_keys)
     out_layout = core.output_layout(extra_keys)
     offsets = {name: offset for name, offset, _ in (*core.input_layout(k, m), *out_layout)}
-    extra_rows = tuple((field.key, (), "float32", field.unit or None, field.description)
+    extra_rows = tuple((field.key, shapes[field.key], "float32", field.unit or None,
+                        field.description)
                        for field in sorted(declared, key=lambda f: f.key))
     spec = lambda rows: [{"name": name, "shape": list(_shape(shape, k, m)), "dtype": dtype,
                           "offset": offsets[name], "unit": unit, "meaning": meaning}
@@ -179,7 +181,7 @@ def schema_of(controller: RobotController, platforms: Sequence[str],
         # One float32 vector each way; each field at its offset, row-major; bool fields
         # (masks, reached) as 1.0 / 0.0 and the int status exactly, in float32.
         "input": {"dtype": "float32", "size": core.input_size(k, m)},
-        "output": {"dtype": "float32", "size": core.OUTPUT_SIZE + len(extra_keys)},
+        "output": {"dtype": "float32", "size": core.output_size(extra_keys)},
         "inputs": spec(INPUTS), "outputs": spec(OUTPUTS + extra_rows),
         "cbf_param_names": list(CBF_PARAM_NAMES),
         # The outputs beyond the gains its policy declares (jcbf.model.cbf_params).

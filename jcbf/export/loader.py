@@ -413,7 +413,8 @@ class ExportedController:
         # The policy's declared outputs beyond the gains (e.g. radius_margins, m).
         declared = [field["key"] for field in self.schema.get("policy_outputs", [])]
         if declared:
-            command["outputs"] = {key: float(out[key]) for key in sorted(declared)}
+            command["outputs"] = {key: (float(out[key]) if np.ndim(out[key]) == 0
+                                        else out[key].tolist()) for key in sorted(declared)}
         return command
 
 

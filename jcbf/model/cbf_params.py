@@ -40,6 +40,9 @@ OUTPUT_KINDS = ("agent", "edge")
 # DESIGN 4), so that every reader of rollout files knows it.
 RECORD_OUTPUTS: dict[str, tuple[str, tuple[int, ...]]] = {
     "clf_targets": ("agent", (2,)),  # [T, N, 2]: the point the CLF row used
+    # [T, N, 2]: that point minus the goal, what a steering policy outputs (in memory and
+    # in CBFParams.extras; rollout files write clf_targets = goals + clf_offsets).
+    "clf_offsets": ("agent", (2,)),
     "pair_shares": ("edge", ()),  # [T, N, K]: s_ij of agent i's k-th agent row
     "radius_margins": ("agent", ()),  # [T, N]: the margin added to R_i in its rows
 }

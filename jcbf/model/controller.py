@@ -47,7 +47,7 @@ class Controls:
 
 # The outputs beyond the gains that the QP rows read (jcbf.model.cbf_params); a policy
 # that declares another one is refused rather than silently ignored.
-READ_OUTPUTS = ("radius_margins",)
+READ_OUTPUTS = ("radius_margins", "clf_offsets", "pair_shares")
 
 
 def own_radii(params, cbf_params: CBFParams) -> jax.Array:
@@ -61,6 +61,21 @@ def own_radii(params, cbf_params: CBFParams) -> jax.Array:
             f"{READ_OUTPUTS})")
     margin = cbf_params.extras.get("radius_margins")
     return params.agent_radii if margin is None else params.agent_radii + margin
+
+
+def own_targets(state, cbf_params: CBFParams) -> jax.Array:
+    """[N, 2] m: the point each agent's CLF row steers to: its goal d_i, plus the offset
+    w_i its policy output (``extras["clf_offsets"]`` [N, 2], issue 26) if any. The CBF
+    rows, reaching, rewards and metrics keep the true goal."""
+    offsets = cbf_params.extras.get("clf_offsets")
+    return state.goals if offsets is None else state.goals + offsets
+
+
+def own_shares(cbf_params: CBFParams) -> jax.Array | None:
+    """[N, N] learned shares s_ij of agent i's row for agent j (``extras["pair_shares"]``,
+    issue 26; :mod:`jcbf.policies.shares`), in place of the neighbour model's share, or
+    None without them."""
+    return cbf_params.extras.get("pair_shares")
 
 
 def agent_problems(state, cbf_params: CBFParams | jax.Array, params,
@@ -90,20 +105,25 @@ def agent_problems(state, cbf_params: CBFParams | jax.Array, params,
         p, params.agent_mask, state.obstacles, params.obstacle_radii, params.obstacle_mask,
         params.sigma,
     )
-    build = lambda p_i, d_i, r_i, nbr_a, nbr_o, theta: agent_qp(
+    build = lambda p_i, d_i, r_i, nbr_a, nbr_o, theta, share: agent_qp(
         p_i, d_i, r_i, p, state.velocities, params.agent_radii, nbr_a, state.obstacles,
         params.obstacle_radii, nbr_o, theta, eps=params.eps, u_max=params.u_max, xi=params.xi,
-        velocity_weight=params.neighbour_velocity_weight,
-        barrier_share=params.agent_barrier_share,
+        velocity_weight=params.neighbour_velocity_weight, barrier_share=share,
     )
-    return jax.vmap(build)(p, state.goals, own_radii(params, cbf_params), agent_nbr, obstacle_nbr,
-                           cbf_params)
+    shares = own_shares(cbf_params)
+    return jax.vmap(build, in_axes=(0, 0, 0, 0, 0, 0, None if shares is None else 0))(
+        p, own_targets(state, cbf_params), own_radii(params, cbf_params), agent_nbr,
+        obstacle_nbr, cbf_params,
+        params.agent_barrier_share if shares is None else shares)
 
 
 def _capped_problems(state, cbf_params, params, tables: StepTables) -> qp.CLFCBFQP:
     """agent_problems from the tables: K_a agent rows then K_o obstacle rows per agent,
     the real ones in increasing index order (so with K_a >= N - 1 and K_o >= M the QP has
     the all-rows QP's real rows in the same order, and only fewer masked ones)."""
+    if own_shares(cbf_params) is not None:
+        raise InputError("learned pair shares need every agent row (an uncapped QP): a "
+                         "cap may keep j in i's rows and drop i from j's")
     p, v = state.positions, state.velocities
     obstacles, obstacle_radii = gatherable_obstacles(state.obstacles, params.obstacle_radii)
     agent_idx, agent_ok = index_order(tables.agents)
@@ -114,8 +134,8 @@ def _capped_problems(state, cbf_params, params, tables: StepTables) -> qp.CLFCBF
         xi=params.xi, velocity_weight=params.neighbour_velocity_weight,
         barrier_share=params.agent_barrier_share,
     )
-    return jax.vmap(build)(p, state.goals, own_radii(params, cbf_params), agent_idx, agent_ok,
-                           obstacle_idx, obstacle_ok, cbf_params)
+    return jax.vmap(build)(p, own_targets(state, cbf_params), own_radii(params, cbf_params),
+                           agent_idx, agent_ok, obstacle_idx, obstacle_ok, cbf_params)
 
 
 def dropped_row_violations(state, cbf_params: CBFParams | jax.Array, params, tables: StepTables,
@@ -140,8 +160,8 @@ def dropped_row_violations(state, cbf_params: CBFParams | jax.Array, params, tab
         excess = (rows.cbf_g @ u_i - rows.cbf_h) / jnp.maximum(safe_norm(rows.cbf_g), 1e-12)
         return jnp.any(rows.cbf_mask & (excess > CERTIFICATE_TOLERANCE * rho))
 
-    return jax.vmap(violated)(p, state.goals, own_radii(params, cbf_params), ca.idx, drop_a, co.idx,
-                              drop_o, cbf_params, u)
+    return jax.vmap(violated)(p, own_targets(state, cbf_params), own_radii(params, cbf_params),
+                              ca.idx, drop_a, co.idx, drop_o, cbf_params, u)
 
 
 def _sensed_problems(state, cbf_params, params, sensed: perception.Sensed) -> qp.CLFCBFQP:
@@ -153,23 +173,28 @@ def _sensed_problems(state, cbf_params, params, sensed: perception.Sensed) -> qp
     fallback_w = jnp.where(sensed.reciprocal_fallback, 0.0, params.neighbour_velocity_weight)
     fallback_s = jnp.where(sensed.reciprocal_fallback, 0.5, params.agent_barrier_share)
 
-    def build(i, p_i, d_i, r_i, seen_p, seen_v, seen_o, known, theta):
+    shares = own_shares(cbf_params)
+
+    def build(i, p_i, d_i, r_i, seen_p, seen_v, seen_o, known, theta, learned):
         dist = safe_norm(p_i[None] - seen_p)
         nbr_a = ((dist <= params.sigma) & params.agent_mask & params.agent_mask[i]
                  & (own != i))
         surface = safe_norm(p_i[None] - seen_o) - params.obstacle_radii
         nbr_o = (surface <= params.sigma) & params.agent_mask[i] & params.obstacle_mask
         weight = jnp.where(known, params.neighbour_velocity_weight, fallback_w)
-        share = jnp.where(known, params.agent_barrier_share, fallback_s)
+        # Learned shares (reciprocal rows, w = 0) hold for known and dropped rows alike.
+        share = (jnp.where(known, params.agent_barrier_share, fallback_s)
+                 if learned is None else learned)
         return agent_qp(
             p_i, d_i, r_i + sensed.margin, seen_p, seen_v, params.agent_radii, nbr_a, seen_o,
             params.obstacle_radii, nbr_o, theta, eps=params.eps, u_max=params.u_max,
             xi=params.xi, velocity_weight=weight, barrier_share=share,
         )
 
-    return jax.vmap(build)(own, state.positions, state.goals, own_radii(params, cbf_params),
+    return jax.vmap(build)(own, state.positions, own_targets(state, cbf_params),
+                           own_radii(params, cbf_params),
                            sensed.positions, sensed.velocities, sensed.obstacles,
-                           sensed.velocity_known, cbf_params)
+                           sensed.velocity_known, cbf_params, shares)
 
 
 def clf_cbf_controls(state, cbf_params: CBFParams | jax.Array, params,

@@ -64,6 +64,7 @@ from jcbf.model.env import EnvParams, EnvState
 from jcbf.model.graph import Edges
 from jcbf.policies.features import LocalGraph, local_graph
 from jcbf.policies.outputs import action_size
+from jcbf.policies.shares import ShareLogits
 
 NUM_CBF_PARAMS = len(CBF_PARAM_NAMES)
 # The state-dependent log-std offset lies in (-STD_OFFSET_BOUND, STD_OFFSET_BOUND).
@@ -154,12 +155,15 @@ class GNNTrunk(nn.Module):
 class PolicyOutput:
     """mean [N, A] and log_std [N, A] of the pre-squash Gaussian (A = 4 gains, plus the
     outputs beyond them, :func:`jcbf.policies.outputs.action_size`); value [N], each
-    agent's value of its own return; team_value [], the value of the team's return."""
+    agent's value of its own return; team_value [], the value of the team's return;
+    pair_logits [R, N] (only with the "share" output, else None): l_ij of receiver i's
+    edge from agent j (:mod:`jcbf.policies.shares`), 0 off the neighbourhood."""
 
     mean: jax.Array
     log_std: jax.Array
     value: jax.Array
     team_value: jax.Array
+    pair_logits: jax.Array | None = None
 
 
 class ActorCritic(nn.Module):
@@ -192,7 +196,22 @@ class ActorCritic(nn.Module):
                              name="team_hidden")(pooled)))[0]
         return PolicyOutput(mean=jnp.where(node, mean, 0.0),
                             log_std=jnp.broadcast_to(log_std, mean.shape),
-                            value=jnp.where(g.node_mask, value, 0.0), team_value=team_value)
+                            value=jnp.where(g.node_mask, value, 0.0), team_value=team_value,
+                            pair_logits=_pair_logits(self.config, g))
+
+
+def _pair_logits(config: PolicyConfig, g: LocalGraph, variables=None):
+    """[R, N] share logits of the all-pairs agent edges (e = i N + j), or None without
+    the "share" output; inside a module (variables None) or from `variables`."""
+    if "share" not in config.outputs:
+        return None
+    module = ShareLogits(config, name=None if variables is not None else "share")
+    if variables is None:
+        logits = module(g.agent_features, g.agent_edges.mask)
+    else:
+        logits = module.apply({"params": variables}, g.agent_features, g.agent_edges.mask)
+    r = g.node_mask.shape[0]
+    return logits.reshape(r, -1)
 
 
 def _placeholder_state(params: EnvParams) -> EnvState:
@@ -218,6 +237,14 @@ def apply_graph(net_params, graph: LocalGraph,
     Training stores the graphs of its rollout and calls this, so that the loss does not
     rebuild any neighbourhood."""
     return ActorCritic(config).apply(net_params, graph)
+
+
+def actor_pair_logits(net_params, graph: LocalGraph, config: PolicyConfig) -> jax.Array | None:
+    """pair_logits of :func:`apply_graph` from the share network alone (None without
+    the "share" output)."""
+    if "share" not in config.outputs:
+        return None
+    return _pair_logits(config, graph, net_params["params"]["share"])
 
 
 def actor_mean(net_params, graph: LocalGraph,

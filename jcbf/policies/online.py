@@ -34,7 +34,8 @@ class GNNDecision:
 def decide_from_z(output: PolicyOutput, z: jax.Array,
                   config: PolicyConfig = PolicyConfig()) -> GNNDecision:
     """The decision of pre-squash action z [N, A] under `output`."""
-    return GNNDecision(cbf_params=cbf_params_from_z(z, config), output=output, z=z,
+    return GNNDecision(cbf_params=cbf_params_from_z(z, config, output.pair_logits),
+                       output=output, z=z,
                        log_prob=log_prob_raw(z, output.mean, output.log_std))
 
 

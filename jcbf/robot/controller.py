@@ -29,7 +29,7 @@ import numpy as np
 
 from jcbf.common.errors import InputError
 from jcbf.common.validate import check_int
-from jcbf.config import CBF_PARAM_NAMES, ControllerConfig, PolicyConfig
+from jcbf.config import CBF_PARAM_NAMES, ControllerConfig, PolicyConfig, check_share_rows
 from jcbf.model import qp
 from jcbf.policies import fixed_cbf_params, output_fields
 from jcbf.robot import core
@@ -134,6 +134,9 @@ class RobotController:
                 "policy_config", "reads neighbours' priorities (priority_input), which a "
                 "robot's observation does not carry yet; train without --priorities to "
                 "deploy")
+        if "share" in policy_config.outputs and isinstance(controller_config,
+                                                           ControllerConfig):
+            check_share_rows(controller_config, "controller_config")
         self._setup(controller_config,
                     _capacity("max_neighbours", max_neighbours, DEFAULT_MAX_NEIGHBOURS,
                               policy_config.max_agent_neighbours),
@@ -261,7 +264,8 @@ class RobotController:
         one transfer in and one out (module docstring)."""
         padding = self.pad(observation, self._buffer)
         out = core.unpack_output(self.packed_call()(padding.flat),
-                                 tuple(field.key for field in self.output_fields))
+                                 core.robot_output_shapes(self.output_fields,
+                                                          self.max_neighbours))
         code = out["status"]
         return Command(u=out["u"], cbf_params=out["cbf_params"],
                        status="reached" if out["reached"] else qp.STATUS_NAMES[code],

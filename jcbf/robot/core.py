@@ -45,11 +45,11 @@ from flax import struct
 
 from jcbf.config import ControllerConfig, PolicyConfig
 from jcbf.model import env
-from jcbf.model.cbf_params import as_cbf_params
+from jcbf.model.cbf_params import RECORD_OUTPUTS, as_cbf_params
 from jcbf.model.controller import first_agent_controls
 from jcbf.policies import FixedCBF
 from jcbf.policies.features import local_graph
-from jcbf.policies.gnn import actor_mean
+from jcbf.policies.gnn import actor_mean, actor_pair_logits
 from jcbf.policies.outputs import cbf_params_from_z
 from jcbf.scenarios import Scenario
 
@@ -95,7 +95,8 @@ class RobotOutput:
     eta_a, eta_o), status [] int32 (jcbf.model.qp codes, SOLVED when reached, as the
     env's ``info["status"]``), delta [] (the QP's slack, 0 unless moving), reached [] bool
     (within goal_tol of the goal); extras: the policy's declared outputs beyond the gains
-    (:mod:`jcbf.policies.outputs`), key -> [] (e.g. ``radius_margins``, m)."""
+    (:mod:`jcbf.policies.outputs`), key -> [] or [2] (``radius_margins``, m;
+    ``clf_offsets``, m)."""
 
     u: jax.Array
     cbf_params: jax.Array
@@ -152,12 +153,27 @@ def command(own_params_of, obs: PaddedObservation, base: env.EnvParams) -> Robot
     # Each agent's QP reads only its own parameters (jcbf.model.cbf.agent_qp), and only
     # agent 0's is solved: the others' rows get the robot's as placeholders.
     n = params.num_agents
-    theta = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32), (n,)), own)
+    theta = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x, jnp.float32),
+                                                    (n, *jnp.shape(x))), own)
     controls = first_agent_controls(state, theta, params)
     return RobotOutput(u=controls.u[0], cbf_params=theta.to_array()[0],
                        status=controls.status[0], delta=controls.delta[0],
                        reached=state.reached[0],
-                       extras={key: value[0] for key, value in theta.extras.items()})
+                       extras={key: _robot_value(key, value[0])
+                               for key, value in theta.extras.items()})
+
+
+def _robot_value(key: str, value: jax.Array) -> jax.Array:
+    """The robot's own value of an output: a per-edge one without its own column (slot
+    0 of the local environment is the robot itself), so [K], one per neighbour slot."""
+    return value[1:] if RECORD_OUTPUTS[key][0] == "edge" else value
+
+
+def robot_output_shapes(fields, max_neighbours: int) -> tuple[tuple[str, tuple], ...]:
+    """(key, shape) of each declared output (OutputField) in a robot's command: per-agent
+    outputs keep their shape, per-edge ones are [K] (one per neighbour slot)."""
+    return tuple((f.key, (max_neighbours, *f.shape) if f.per == "edge" else tuple(f.shape))
+                 for f in fields)
 
 
 def fixed_command(cbf_params: jax.Array, obs: PaddedObservation, base: env.EnvParams
@@ -174,7 +190,8 @@ def online_command(net_params, obs: PaddedObservation, base: env.EnvParams,
     def own_params(state, params):
         graph = local_graph(state, params, config, num_receivers=1)
         return jax.tree.map(lambda x: x[0], cbf_params_from_z(
-            actor_mean(net_params, graph, config), config))
+            actor_mean(net_params, graph, config), config,
+            actor_pair_logits(net_params, graph, config)))
     return command(own_params, obs, base)
 
 
@@ -209,16 +226,31 @@ def input_size(max_neighbours: int, max_obstacles: int) -> int:
 
 # (field, offset, shape) of the packed float32 output; status and reached are exact
 # small integers in float32 (status codes < 2^24, reached 0 or 1). A policy's declared
-# per-agent outputs (:func:`output_layout`) follow, one float each.
+# per-agent outputs (:func:`output_layout`) follow, each flattened, in sorted-key order.
 OUTPUT_LAYOUT = (("u", 0, (2,)), ("cbf_params", 2, (4,)), ("status", 6, ()),
                  ("delta", 7, ()), ("reached", 8, ()))
 OUTPUT_SIZE = 9
 
 
-def output_layout(extra_keys: tuple[str, ...] = ()) -> tuple:
-    """:data:`OUTPUT_LAYOUT` and then one scalar per declared output key, in order."""
-    return OUTPUT_LAYOUT + tuple((key, OUTPUT_SIZE + k, ()) for k, key in
-                                 enumerate(extra_keys))
+def output_layout(extras=()) -> tuple:
+    """:data:`OUTPUT_LAYOUT` and then each declared output, in order: `extras` are keys
+    (scalar outputs) or (key, shape) pairs (e.g. ``("clf_offsets", (2,))``)."""
+    layout, offset = list(OUTPUT_LAYOUT), OUTPUT_SIZE
+    for key, shape in _extra_shapes(extras):
+        layout.append((key, offset, shape))
+        offset += int(np.prod(shape, dtype=int))
+    return tuple(layout)
+
+
+def output_size(extras=()) -> int:
+    """Length of the packed output: 9 plus the sizes of the declared outputs."""
+    return OUTPUT_SIZE + sum(int(np.prod(shape, dtype=int))
+                             for _, shape in _extra_shapes(extras))
+
+
+def _extra_shapes(extras) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    return tuple((item, ()) if isinstance(item, str) else (item[0], tuple(item[1]))
+                 for item in extras)
 
 
 def pack_observation(obs: PaddedObservation, xp=np) -> jax.Array:
@@ -240,23 +272,28 @@ def unpack_observation(flat: jax.Array, max_neighbours: int, max_obstacles: int,
 
 
 def pack_output(out: RobotOutput) -> jax.Array:
-    """[9 + X] float32: u, cbf_params, status, delta, reached, then the X extras in
-    their (sorted-key) order (:func:`output_layout`)."""
-    scalars = [out.status, out.delta, out.reached] + [out.extras[key]
-                                                      for key in sorted(out.extras)]
+    """[9 + X] float32: u, cbf_params, status, delta, reached, then the extras in
+    their (sorted-key) order, each flattened (:func:`output_layout`)."""
+    scalars = [out.status, out.delta, out.reached]
+    extras = [jnp.ravel(jnp.asarray(out.extras[key])).astype(jnp.float32)
+              for key in sorted(out.extras)]
     return jnp.concatenate([out.u.astype(jnp.float32), out.cbf_params.astype(jnp.float32),
                             jnp.stack([jnp.asarray(x).astype(jnp.float32)
-                                       for x in scalars])])
+                                       for x in scalars]), *extras])
 
 
-def unpack_output(flat, extra_keys: tuple[str, ...] = ()) -> dict[str, Any]:
+def unpack_output(flat, extras=()) -> dict[str, Any]:
     """Host numpy fields of a packed output [9 + X]: u [2], cbf_params [4], status (int),
-    delta (float), reached (bool), extras {key: float} (keys sorted, as packed)."""
+    delta (float), reached (bool), extras {key: float, or a list for a vector output}
+    (`extras`: keys or (key, shape) pairs, as :func:`output_layout`; packed sorted)."""
     flat = np.asarray(flat)
+    values = {}
+    for key, offset, shape in output_layout(sorted(_extra_shapes(extras)))[
+            len(OUTPUT_LAYOUT):]:
+        value = flat[offset:offset + int(np.prod(shape, dtype=int))]
+        values[key] = float(value[0]) if shape == () else value.reshape(shape).tolist()
     return {"u": flat[0:2], "cbf_params": flat[2:6], "status": int(flat[6]),
-            "delta": float(flat[7]), "reached": bool(flat[8] > 0.5),
-            "extras": {key: float(flat[OUTPUT_SIZE + k])
-                       for k, key in enumerate(sorted(extra_keys))}}
+            "delta": float(flat[7]), "reached": bool(flat[8] > 0.5), "extras": values}
 
 
 def packed_command(command_fn, flat: jax.Array, base: env.EnvParams) -> jax.Array:

@@ -173,7 +173,7 @@ def to_record(traj: Trajectory, params: env.EnvParams) -> dict[str, np.ndarray]:
     m = int(np.sum(np.asarray(params.obstacle_mask)))
     a = lambda x: np.asarray(x)
     scalar = lambda x: np.asarray(x, np.float64)
-    return {
+    record = {
         "positions": a(traj.positions)[: t + 1, :n].astype(np.float64),
         "controls": a(traj.controls)[:t, :n].astype(np.float64),
         "cbf_params": a(traj.cbf_params)[:t, :n].astype(np.float64),
@@ -190,8 +190,13 @@ def to_record(traj: Trajectory, params: env.EnvParams) -> dict[str, np.ndarray]:
         "eps": scalar(params.eps),
         "goal_tol": scalar(params.goal_tol),
         # DESIGN 4's optional keys of the outputs a policy declares beyond the gains.
-        **{key: a(value)[:t, :n] for key, value in traj.outputs.items()},
+        **{key: a(value)[:t, :n] for key, value in traj.outputs.items()
+           if key != "clf_offsets"},
     }
+    if "clf_offsets" in traj.outputs:  # DESIGN 4 records the point the CLF row used
+        record["clf_targets"] = (a(traj.goals)[None, :n]
+                                 + a(traj.outputs["clf_offsets"])[:t, :n])
+    return record
 
 
 compiled_rollout = jax.jit(rollout, static_argnames="num_steps")
