@@ -9,11 +9,14 @@
 * :mod:`~jcbf.scenarios.random_layout`: :func:`random_scenario`, large seeded random
   layouts at constant density (arena side :func:`arena_side`), and their names
   :func:`random_scenario_name` (``random(agents=N,obstacles=M,seed=S,...)``), which
-  :func:`get_scenario` accepts like the named ones.
+  :func:`get_scenario` accepts like the named ones;
+* :mod:`~jcbf.scenarios.circle`: :func:`circle_scenario`, the antipodal circle swap,
+  named ``circle(agents=N,radius=R,seed=S)``.
 
 The ``--scenario`` / ``--scenario-file`` flags are :mod:`jcbf.cli.common`'s.
 """
 
+from jcbf.scenarios.circle import circle_name, circle_scenario
 from jcbf.scenarios.files import (
     load_scenario_file,
     scenario_from_json,
@@ -50,7 +53,8 @@ from jcbf.scenarios.types import (
 
 __all__ = [
     "AGENT_RADIUS", "MAX_STEPS", "NAMED_SCENARIOS", "OBSTACLE_RADIUS", "OPTIONAL_KEYS",
-    "REQUIRED_KEYS", "Scenario", "ScenarioError", "arena_side", "cross", "cross_dense",
+    "REQUIRED_KEYS", "Scenario", "ScenarioError", "arena_side", "circle_name",
+    "circle_scenario", "cross", "cross_dense",
     "generalization", "get_scenario", "load_scenario_file", "narrow_passage",
     "parse_random_name", "poc", "random_scenario", "random_scenario_name",
     "scenario_from_json", "scenario_to_json", "singularity", "singularity_collinear",

@@ -8,6 +8,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from jcbf.scenarios.circle import NAME_FORM as CIRCLE_NAME_FORM
+from jcbf.scenarios.circle import circle_from_name
 from jcbf.scenarios.files import load_scenario_file
 from jcbf.scenarios.random_layout import NAME_FORM, random_from_name
 from jcbf.scenarios.types import (
@@ -248,7 +250,8 @@ NAMED_SCENARIOS: dict[str, Callable[[], Scenario]] = {
 
 
 # What a name may be, for error messages and --scenario's help.
-SCENARIO_NAMES_HELP = f"{', '.join(NAMED_SCENARIOS)}, or {NAME_FORM}"
+SCENARIO_NAMES_HELP = (f"{', '.join(NAMED_SCENARIOS)}, {NAME_FORM}, or "
+                       f"{CIRCLE_NAME_FORM}")
 
 
 def get_scenario(name: str | None = None, path: str | os.PathLike | None = None) -> Scenario:
@@ -257,7 +260,8 @@ def get_scenario(name: str | None = None, path: str | os.PathLike | None = None)
     A name is one of :data:`NAMED_SCENARIOS` or a random layout's
     ``random(agents=N,obstacles=M,seed=S[,goal_distance=L][,perturb=P])``
     (:func:`~jcbf.scenarios.random_layout.random_scenario_name`), which builds
-    :func:`~jcbf.scenarios.random_scenario` under its canonical name.
+    :func:`~jcbf.scenarios.random_scenario` under its canonical name, or an antipodal
+    circle swap's ``circle(agents=N,radius=R,seed=S)`` (:mod:`jcbf.scenarios.circle`).
     """
     if (name is None) == (path is None):
         raise ScenarioError("give exactly one of a scenario name or a scenario file")
@@ -267,4 +271,6 @@ def get_scenario(name: str | None = None, path: str | os.PathLike | None = None)
         return NAMED_SCENARIOS[name]()
     if isinstance(name, str) and name.strip().startswith("random"):
         return random_from_name(name)
+    if isinstance(name, str) and name.strip().startswith("circle"):
+        return circle_from_name(name)
     raise ScenarioError(f"unknown scenario {name!r}; choose one of: {SCENARIO_NAMES_HELP}")
