@@ -47,7 +47,7 @@ from jcbf.config import APGConfig, PolicyConfig, PPOConfig, TrainConfig
 from jcbf.model import env
 from jcbf.plot.style import new_figure, save_png
 from jcbf.runs import METRICS_FILE
-from jcbf.scenarios import get_scenario
+from jcbf.scenarios import get_scenario, scenario_list
 from jcbf.train.apg import update as apg
 
 SCENARIOS = ("poc", "narrow_passage")
@@ -231,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
                              "alone (only: it needs no quiet machine, the timings do) or not")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
-    names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
+    names = scenario_list(args.scenarios)
     for n in names:
         get_scenario(n)  # one-line error for an unknown name
     try:

@@ -27,7 +27,7 @@ from jcbf.paper.basins import BASIN_CBFS, BasinMap, basin_map
 from jcbf.paper.runs import log
 from jcbf.plot.style import new_figure, save_png
 from jcbf.rollout.causes import CAUSES
-from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
+from jcbf.scenarios import NAMED_SCENARIOS, get_scenario, scenario_list
 
 COLOURS = {"reached": "#2ca02c", "trapped": "#d62728", "moving_at_cap": "#ff7f0e",
            "collided": "#000000", "infeasible_stall": "#9467bd", "blocked": "#8c564b",
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     check_int("points", args.points, 2)
     check_number("half_width", args.half_width, 0.0, inclusive=False)
     names = (list(NAMED_SCENARIOS) if args.scenarios == "all"
-             else [s.strip() for s in args.scenarios.split(",") if s.strip()])
+             else scenario_list(args.scenarios))
     if not names:
         raise InputError.for_field("scenarios", "name at least one scenario")
     points = 3 if args.quick else args.points

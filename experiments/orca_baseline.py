@@ -37,7 +37,7 @@ from jcbf.model import env
 from jcbf.paper.seeds import split_seeds
 from jcbf.rollout.causes import CAUSES
 from jcbf.rollout.metrics import DEEP_COLLISION_DEPTH
-from jcbf.scenarios import get_scenario, random_scenario, random_scenario_name
+from jcbf.scenarios import get_scenario, random_scenario, random_scenario_name, scenario_list
 
 SCENARIOS = ("narrow_passage", "ordering_passage", "cross", "cross_dense", "singularity",
              "generalization")
@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="results/orca")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
-    names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    names = scenario_list(args.scenarios)
     sizes = [int(s) for s in args.sizes.split(",") if s.strip()]
     scale_seeds = [int(s) for s in args.scale_seeds.split(",") if s.strip()]
     if len(scale_seeds) != len(sizes):

@@ -24,7 +24,7 @@ from jcbf.config import ControllerConfig
 from jcbf.paper.basins import basin_map
 from jcbf.paper.seeds import split_seeds
 from jcbf.rollout.causes import CAUSES
-from jcbf.scenarios import get_scenario
+from jcbf.scenarios import get_scenario, scenario_list
 
 COLUMNS = ("episode_success", "success", "deep_collisions", "spl")
 
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="results/ordering")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
-    names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    names = scenario_list(args.scenarios)
     search, test = split_seeds(2 if args.quick else args.seeds)
     grid = (2, 2) if args.quick else tuple(args.grid)
     max_steps = 20 if args.quick else None

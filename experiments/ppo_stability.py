@@ -48,7 +48,7 @@ from jcbf.paper.runs import log, train_or_load
 from jcbf.paper.seeds import split_seeds
 from jcbf.plot.style import new_figure, save_png
 from jcbf.runs import METRICS_FILE
-from jcbf.scenarios import get_scenario
+from jcbf.scenarios import get_scenario, scenario_list
 
 QUICK = {"updates": 2, "curve_every": 1, "seeds": 2, "max_steps": 20,
          "ppo": PPOConfig(num_envs=8, num_steps=8, epochs=1, minibatches=2)}
@@ -145,6 +145,13 @@ def _ppo(**kw):
     return lambda c: dataclasses.replace(c, ppo=dataclasses.replace(c.ppo, **kw))
 
 
+def _add_output(config, name, **kw):
+    """`config` whose policy also declares the output `name` (PolicyConfig.outputs)."""
+    outputs = config.policy.outputs + (() if name in config.policy.outputs else (name,))
+    return dataclasses.replace(config, policy=dataclasses.replace(
+        config.policy, outputs=outputs, **kw))
+
+
 def _controller(**kw):
     return lambda c: dataclasses.replace(c, controller=dataclasses.replace(c.controller,
                                                                            **kw))
@@ -171,10 +178,18 @@ VARIANTS = {
                  controller=dataclasses.replace(c.controller, draw_priorities=True))),
     "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0 at the end",
               lambda c: _ppo(target_kl=0.02, lr_decay_updates=c.updates)(c)),
-    # Beyond the gains (issue 26): the policy may also steer its CLF target.
+    # Beyond the gains (issue 26): the policy may also steer its CLF target, and (APG,
+    # reciprocal rows) split each pair's barrier decrease by learned shares. Apply them
+    # after "apg" and "reciprocal" (e.g. apg+reciprocal+share+target): every step of a
+    # joined variant is a valid config.
     "target": ("a learned CLF-target offset, |w| <= 0.5 m (--policy-outputs gains,target)",
-               lambda c: dataclasses.replace(c, policy=dataclasses.replace(
-                   c.policy, outputs=("gains", "target"), target_max=0.5))),
+               lambda c: _add_output(c, "target", target_max=0.5)),
+    "apg": ("APG (--algo apg) in place of PPO, its defaults (256 envs x H = 32)",
+            lambda c: dataclasses.replace(c, algo="apg")),
+    "reciprocal": ("reciprocal agent rows (each agent takes 1/2, no prediction)",
+                   _controller(neighbour_model="reciprocal")),
+    "share": ("learned pairwise shares s_ij + s_ji <= 1 in the reciprocal rows "
+              "(--policy-outputs gains,share; APG)", lambda c: _add_output(c, "share")),
 }
 
 
@@ -224,7 +239,7 @@ def run_ablation(args, quick: bool) -> int:
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
     for name in names:
         variant(name)  # unknown names: one line before any work
-    scenarios = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    scenarios = scenario_list(args.scenarios)
     train_seeds = [int(s) for s in args.train_seeds.split(",")] if not quick else [0]
     updates = QUICK["updates"] if quick else args.updates
     curve_every = QUICK["curve_every"] if quick else args.curve_every

@@ -50,7 +50,7 @@ from jcbf.config import ControllerConfig, PerceptionConfig
 from jcbf.model import env, perception
 from jcbf.plot.style import new_figure, save_png
 from jcbf.policies import FixedCBF, OnlineCBF
-from jcbf.scenarios import NAMED_SCENARIOS, get_scenario
+from jcbf.scenarios import NAMED_SCENARIOS, get_scenario, scenario_list
 
 SCENARIOS = ("generalization", "narrow_passage")
 DEFAULT_RUNS = {"generalization": "results/generalization/run"}
@@ -223,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true",
                         help="smoke test: 2 seeds, a 2 x 2 grid, 20-step episodes")
     args = parser.parse_args(argv)
-    names = [n.strip() for n in args.scenarios.split(",") if n.strip()]
+    names = scenario_list(args.scenarios)
     for name in names:
         if name not in NAMED_SCENARIOS:
             raise InputError(f"--scenarios: unknown scenario {name!r}")

@@ -31,6 +31,7 @@ from jcbf.scenarios.named import (
     get_scenario,
     narrow_passage,
     poc,
+    scenario_list,
     singularity,
     singularity_collinear,
 )
@@ -56,7 +57,7 @@ __all__ = [
     "REQUIRED_KEYS", "Scenario", "ScenarioError", "arena_side", "circle_name",
     "circle_scenario", "cross", "cross_dense",
     "generalization", "get_scenario", "load_scenario_file", "narrow_passage",
-    "parse_random_name", "poc", "random_scenario", "random_scenario_name",
+    "parse_random_name", "poc", "random_scenario", "random_scenario_name", "scenario_list",
     "scenario_from_json", "scenario_to_json", "singularity", "singularity_collinear",
     "validate_scenario", "write_scenario_file",
 ]

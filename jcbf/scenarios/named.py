@@ -4,6 +4,7 @@ their seeded perturbation."""
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Callable
 
 import numpy as np
@@ -252,6 +253,12 @@ NAMED_SCENARIOS: dict[str, Callable[[], Scenario]] = {
 # What a name may be, for error messages and --scenario's help.
 SCENARIO_NAMES_HELP = (f"{', '.join(NAMED_SCENARIOS)}, {NAME_FORM}, or "
                        f"{CIRCLE_NAME_FORM}")
+
+
+def scenario_list(text: str) -> list[str]:
+    """The names of a comma-separated list (``--scenarios``), commas inside a layout's
+    parentheses kept: ``"poc, random(agents=8,obstacles=1,seed=0)"`` is two names."""
+    return [part.strip() for part in re.split(r",(?![^()]*\))", text) if part.strip()]
 
 
 def get_scenario(name: str | None = None, path: str | os.PathLike | None = None) -> Scenario:
