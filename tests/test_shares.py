@@ -31,6 +31,7 @@ from jcbf.model.cbf_params import CBFParams
 from jcbf.model.controller import agent_problems, clf_cbf_controls
 from jcbf.policies.shares import SHARE_SCALE
 from jcbf.robot import RobotController
+from jcbf.rollout.scan import rollout
 from jcbf.scenarios import get_scenario
 
 SHARE = PolicyConfig(hidden=16, outputs=("gains", "share"))
@@ -114,6 +115,9 @@ def test_shares_are_decentralised():
     np.testing.assert_array_equal(base[1, 0], far[1, 0])
 
 
+play = jax.jit(rollout, static_argnums=3)
+
+
 def _min_gaps(traj, params):
     """Smallest agent-agent and agent-obstacle clearance (m) over the real steps."""
     t = int(traj.length)
@@ -137,16 +141,13 @@ def _min_gaps(traj, params):
 def test_random_share_policies_keep_every_pair_apart(agents, obstacles, steps, episodes):
     """Whole episodes on random layouts with random share weights (scale 1 and 3, so
     shares far from 1/2): no pair ever overlaps beyond round-off (1e-5 m)."""
-    from jcbf.rollout.scan import rollout
-
     for seed in range(episodes):
         scenario = get_scenario(f"random(agents={agents},obstacles={obstacles},seed={seed})")
         params = env.make_env_params(scenario, ControllerConfig(**RECIPROCAL))
         net = perturbed(policies.init(jax.random.PRNGKey(seed), params, SHARE), seed,
                         scale=1.0 + 2.0 * (seed % 2))
         policy = policies.OnlineCBF(net, params, SHARE, deterministic=False)
-        traj = jax.jit(rollout, static_argnums=3)(jax.random.PRNGKey(seed), params,
-                                                  policy, steps)
+        traj = play(jax.random.PRNGKey(seed), params, policy, steps)
         gap_a, gap_o = _min_gaps(traj, params)
         assert gap_a >= -1e-5, (seed, gap_a)
         assert gap_o >= -1e-5, (seed, gap_o)
@@ -156,13 +157,11 @@ def test_random_share_policies_keep_every_pair_apart(agents, obstacles, steps, e
 
 @pytest.mark.slow
 def test_random_share_policies_keep_256_agents_apart():
-    from jcbf.rollout.scan import rollout
-
     scenario = get_scenario("random(agents=256,obstacles=16,seed=4)")
     params = env.make_env_params(scenario, ControllerConfig(**RECIPROCAL))
     net = perturbed(policies.init(jax.random.PRNGKey(4), params, SHARE), 4, scale=3.0)
     policy = policies.OnlineCBF(net, params, SHARE, deterministic=False)
-    traj = jax.jit(rollout, static_argnums=3)(jax.random.PRNGKey(4), params, policy, 60)
+    traj = play(jax.random.PRNGKey(4), params, policy, 60)
     gap_a, gap_o = _min_gaps(traj, params)
     assert gap_a >= -1e-5 and gap_o >= -1e-5, (gap_a, gap_o)
 
@@ -225,7 +224,8 @@ def test_the_qp_control_is_differentiable_in_the_share_weights():
             theta = policies.OnlineCBF(net, params, SHARE)(jax.random.PRNGKey(0), state)
             return clf_cbf_controls(state, theta, params).u[1, 0]  # agent 1's row is tight
 
-        grad = jax.grad(u1)(net)["params"]["share"]
+        grad = jax.jit(jax.grad(u1))(net)["params"]["share"]
+        u1 = jax.jit(u1)
         assert float(jnp.abs(grad["g_head"]["bias"]).max()) == 0.0
         kernel = grad["g_head"]["kernel"]
         assert float(jnp.abs(kernel).max()) > 1e-6

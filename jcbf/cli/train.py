@@ -123,11 +123,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="train under this sensing: noise=0.01,delay=2 (keys noise, "
                              "velocity_noise, delay, drop, fallback, margin), or several "
                              "levels separated by ';' mixed in each batch (default perfect)")
-    parser.add_argument("--policy-outputs", metavar="gains[,margin][,target]",
+    parser.add_argument("--policy-outputs", metavar="gains[,margin][,target][,share]",
                         help="what the GNN outputs per agent: gains (the paper's, default); "
                              "margin adds a learned radius margin in [0, --margin-max] m "
                              "for the agent's own QP rows; target a learned offset, at most "
-                             "--target-max m long, of the point its CLF row steers to")
+                             "--target-max m long, of the point its CLF row steers to; "
+                             "share learned pairwise shares s_ij + s_ji <= 1 of the "
+                             "reciprocal rows (with --algo apg --neighbour-model reciprocal)")
     parser.add_argument("--margin-max", type=float,
                         help="bound of the learned margin in metres (default "
                              f"{base.policy.margin_max:g})")
