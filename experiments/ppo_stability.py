@@ -56,8 +56,11 @@ QUICK = {"updates": 2, "curve_every": 1, "seeds": 2, "max_steps": 20,
 
 def base_config(scenario: str, seed: int, updates: int, curve_every: int,
                 ppo: PPOConfig | None = None) -> TrainConfig:
-    """jcbf.train's defaults on `scenario`, checkpointed every `curve_every` updates."""
-    config = TrainConfig(scenario=scenario, seed=seed, updates=updates, eval_episodes=0,
+    """jcbf.train's defaults on `scenario` (a name, or a scenario file ending in .json),
+    checkpointed every `curve_every` updates."""
+    where = ({"scenario": None, "scenario_file": scenario} if scenario.endswith(".json")
+             else {"scenario": scenario})
+    config = TrainConfig(**where, seed=seed, updates=updates, eval_episodes=0,
                          ppo=ppo or PPOConfig())
     return curve_checkpoints(config, curve_every)
 
@@ -251,14 +254,16 @@ def run_ablation(args, quick: bool) -> int:
                                "train_seeds": train_seeds, "updates": updates,
                                "curve_every": curve_every, "scenarios": {}}
     lines = []
-    for scenario_name in scenarios:
-        scenario = get_scenario(scenario_name)
+    for given in scenarios:
+        scenario = (get_scenario(path=given) if given.endswith(".json")
+                    else get_scenario(given))
+        scenario_name = Path(given).stem if given.endswith(".json") else given
         rows, per_variant = [], {}
         for name in names:
             describe, change = variant(name)
             seeds_out = []
             for seed in train_seeds:
-                config = change(base_config(scenario_name, seed, updates, curve_every,
+                config = change(base_config(given, seed, updates, curve_every,
                                             QUICK["ppo"] if quick else None))
                 run_dir = out / "runs" / scenario_name / name / f"seed{seed}"
                 policy = train_or_load(config, scenario, run_dir)

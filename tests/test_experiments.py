@@ -614,10 +614,22 @@ def test_stability_variants_change_only_their_levers():
                 "critic": ["ppo.clip_value", "ppo.critic_max_grad_norm", "ppo.value_norm"],
                 "hold10": ["ppo.noise_hold"], "std_low": ["policy.init_log_std"],
                 "prio": ["controller.draw_priorities", "policy.priority_input"],
-                "guard": ["ppo.lr_decay_updates", "ppo.target_kl"]}
-    assert set(expected) == set(stability.VARIANTS)
+                "guard": ["ppo.lr_decay_updates", "ppo.target_kl"],
+                "target": ["policy.outputs"], "apg": [],
+                "reciprocal": ["controller.neighbour_model"]}
+    assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
+    assert stability.variant("apg")[1](base).algo == "apg"
+    # The shares need APG and reciprocal rows: alone on PPO they are refused, joined
+    # after them they add their output.
+    with pytest.raises(InputError, match="apg"):
+        stability.variant("share")[1](stability.variant("reciprocal")[1](base))
+    heads = stability.variant("apg+reciprocal+share+target")[1](base)
+    assert heads.algo == "apg" and heads.policy.outputs == ("gains", "share", "target")
+    assert changed(heads) == ["controller.neighbour_model", "policy.outputs"]
+    from_file = stability.base_config("layouts/x.json", 0, 40, 5)
+    assert (from_file.scenario, from_file.scenario_file) == (None, "layouts/x.json")
     combined = stability.variant("unfinished+hold10")[1](base)
     assert changed(combined) == ["controller.unfinished_cost", "ppo.noise_hold"]
     assert stability.variant("guard")[1](base).ppo.lr_decay_updates == base.updates
@@ -629,6 +641,8 @@ def test_stability_variants_change_only_their_levers():
     ("basins", ["--points", "1"], "--points"),
     ("basins", ["--scenarios", "nope"], "unknown scenario"),
     ("orca_baseline", ["--sizes", "8,16", "--scale-seeds", "1"], "--scale-seeds"),
+    ("share_safety", ["--nets", "0"], "--nets"),
+    ("share_safety", ["--scenarios", "poc,circle(agents=8,seed=0)"], "missing key 'radius'"),
 ])
 def test_failure_and_stability_scripts_refuse_bad_input(script, argv, message, tmp_path,
                                                          capsys):
