@@ -187,6 +187,8 @@ VARIANTS = {
     # joined variant is a valid config.
     "target": ("a learned CLF-target offset, |w| <= 0.5 m (--policy-outputs gains,target)",
                lambda c: _add_output(c, "target", target_max=0.5)),
+    "target2": ("a learned CLF-target offset, |w| <= 2 m (--target-max 2)",
+                lambda c: _add_output(c, "target", target_max=2.0)),
     "apg": ("APG (--algo apg) in place of PPO, its defaults (256 envs x H = 32)",
             lambda c: dataclasses.replace(c, algo="apg")),
     "reciprocal": ("reciprocal agent rows (each agent takes 1/2, no prediction)",

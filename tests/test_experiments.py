@@ -616,6 +616,7 @@ def test_stability_variants_change_only_their_levers():
                 "prio": ["controller.draw_priorities", "policy.priority_input"],
                 "guard": ["ppo.lr_decay_updates", "ppo.target_kl"],
                 "target": ["policy.outputs"], "apg": [],
+                "target2": ["policy.outputs", "policy.target_max"],
                 "reciprocal": ["controller.neighbour_model"]}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
