@@ -53,3 +53,29 @@ def test_bad_names_are_one_line_errors(name, words):
     with pytest.raises(ScenarioError) as err:
         get_scenario(name)
     assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_trainers_pad_an_obstacle_free_layout_with_one_masked_obstacle():
+    from jcbf.model import env
+
+    s = get_scenario("circle(agents=4,radius=2,seed=0)")
+    plain = env.make_env_params(s)
+    padded = env.training_env_params(s)
+    assert plain.num_obstacles == 0 and padded.num_obstacles == 1
+    assert not bool(padded.obstacle_mask[0])
+    assert float(np.min(np.linalg.norm(np.asarray(padded.obstacles)[0]
+                                       - np.asarray(padded.starts), axis=1))) > 100.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["ppo", "apg"])
+def test_training_on_a_layout_without_obstacles_checkpoints_and_resumes(algo, tmp_path):
+    """Orbax cannot store empty arrays, and a -1 reshape of empty graph arrays is
+    undefined: both broke training on obstacle-free layouts before."""
+    from jcbf.cli import train
+
+    flags = (["--num-steps", "8"] if algo == "ppo" else ["--algo", "apg", "--horizon", "8"])
+    base = ["--scenario", "circle(agents=4,radius=2,seed=0)", "--num-envs", "8",
+            "--eval-episodes", "0", "--no-progress", "--out", str(tmp_path / "run"), *flags]
+    assert train.main([*base, "--updates", "1"]) == 0
+    assert train.main([*base, "--updates", "2", "--resume"]) == 0

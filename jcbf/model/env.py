@@ -145,6 +145,15 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
     )
 
 
+def training_env_params(scenario: Scenario, config: ControllerConfig = ControllerConfig()
+                        ) -> EnvParams:
+    """:func:`make_env_params` for a trainer: a layout without obstacles gets one padding
+    obstacle (far away, masked), because a checkpoint cannot store an empty array (orbax
+    refuses zero-size arrays) and the runner state holds the obstacles."""
+    return make_env_params(scenario, config,
+                           num_obstacles=max(scenario.num_obstacles, 1))
+
+
 def _layout_is_clear(starts, goals, obstacles, params: EnvParams) -> jax.Array:
     """True when no two real starts (or goals) overlap and none overlaps an obstacle."""
     r, ro = params.agent_radii, params.obstacle_radii

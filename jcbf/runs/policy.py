@@ -24,7 +24,7 @@ from jcbf.runs.files import read_run_config, run_scenario
 def _abstract_net(run_dir: Path):
     """(abstract {"net_params": ...}, policy config) of a run's network."""
     config = read_run_config(run_dir)
-    env_params = env.make_env_params(run_scenario(run_dir), config.controller)
+    env_params = env.training_env_params(run_scenario(run_dir), config.controller)
     net = jax.eval_shape(lambda: policies.init(jax.random.PRNGKey(0), env_params,
                                                config.policy))
     return {"net_params": net}, config.policy

@@ -60,7 +60,7 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
           progress: bool = True, evaluate_at_end: bool = True):
     """Run (or resume) training; returns (runner, list of metric rows)."""
     num_devices = check_devices(config)
-    env_params = env.make_env_params(scenario, config.controller)
+    env_params = env.training_env_params(scenario, config.controller)
     runner = build_runner(config, env_params)
     mngr = checkpoint.manager(run_dir, config.keep_checkpoints)
     start = 0

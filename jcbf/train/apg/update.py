@@ -222,7 +222,11 @@ def apg_update(runner: RunnerState, env_params: env.EnvParams, config: APGConfig
     def epoch(carry, k):
         order = jax.random.permutation(k, batch)
         parts = jax.tree.map(
-            lambda x: x[order].reshape((config.critic_minibatches, -1) + x.shape[1:]), data)
+            # Explicit sizes, not -1: a layout without obstacles has empty graph arrays
+            # ([batch, 0, F]), whose -1 reshape is undefined.
+            lambda x: x[order].reshape((config.critic_minibatches,
+                                        batch // config.critic_minibatches) + x.shape[1:]),
+            data)
         return jax.lax.scan(minibatch, carry, parts)
 
     (critic, critic_state), value_losses = jax.lax.scan(

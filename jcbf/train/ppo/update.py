@@ -105,8 +105,11 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
 
     def epoch(carry, key):
         order = jax.random.permutation(key, batch_size)
+        # Explicit sizes, not -1: a layout without obstacles has empty graph arrays.
         shuffled = jax.tree.map(
-            lambda x: x[order].reshape((ppo_config.minibatches, -1) + x.shape[1:]), data)
+            lambda x: x[order].reshape((ppo_config.minibatches,
+                                        batch_size // ppo_config.minibatches)
+                                       + x.shape[1:]), data)
         return jax.lax.scan(minibatch_step, carry, shuffled)
 
     key, key_epochs = jax.random.split(runner.key)
