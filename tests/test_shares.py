@@ -64,20 +64,31 @@ def test_a_pair_never_shares_more_than_one(seed, scale):
     net = perturbed(policies.init(jax.random.PRNGKey(1), PARAMS, SHARE), seed, scale=scale)
     s = np.asarray(shares_of(net, state, PARAMS))
     pair = s + s.T
-    off = ~np.eye(3, dtype=bool)
+    near = _neighbours(positions)
     assert np.all((0.0 <= s) & (s <= 1.0))
-    assert np.all(pair[off] <= np.float32(1.0))  # in float32, as the QP sees them
-    # And the pair uses (almost) all of it: the split of one budget, not two halves lost.
-    assert np.all(pair[off] >= SHARE_SCALE - 1e-6)
+    assert np.all(pair <= np.float32(1.0))  # in float32, as the QP sees them
+    # And a pair uses (almost) all of it: the split of one budget, not two halves lost;
+    # off the neighbourhood (and on the diagonal) a share is exactly 0.
+    assert np.all(pair[near] >= SHARE_SCALE - 1e-6)
+    assert np.all(s[~near] == 0.0)
+
+
+def _neighbours(positions) -> np.ndarray:
+    """[N, N] bool: pairs within sigma (2 m), the diagonal excluded."""
+    p = np.asarray(positions, np.float32)
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+    return (d <= 2.0) & ~np.eye(len(p), dtype=bool)
 
 
 def test_shares_start_near_one_half_and_vary_with_the_weights():
+    positions = ((-1.0, -1.0), (-0.6, -0.9), (-0.2, 0.5))
+    near = _neighbours(positions)
+    assert near.sum() == 6
     untrained = policies.init(jax.random.PRNGKey(0), PARAMS, SHARE)
-    s0 = np.asarray(shares_of(untrained, _state(), PARAMS))
-    off = ~np.eye(3, dtype=bool)
-    np.testing.assert_allclose(s0[off], 0.5, atol=1e-3)
-    s = np.asarray(shares_of(NET, _state(), PARAMS))
-    assert np.ptp(s[off]) > 0.05
+    s0 = np.asarray(shares_of(untrained, _state(positions), PARAMS))
+    np.testing.assert_allclose(s0[near], 0.5, atol=1e-3)
+    s = np.asarray(shares_of(NET, _state(positions), PARAMS))
+    assert np.ptp(s[near]) > 0.05
 
 
 def test_the_row_uses_the_share():

@@ -157,7 +157,7 @@ class PolicyOutput:
     outputs beyond them, :func:`jcbf.policies.outputs.action_size`); value [N], each
     agent's value of its own return; team_value [], the value of the team's return;
     pair_logits [R, N] (only with the "share" output, else None): l_ij of receiver i's
-    edge from agent j (:mod:`jcbf.policies.shares`), 0 off the neighbourhood."""
+    edge from agent j (:mod:`jcbf.policies.shares`), -inf off the neighbourhood."""
 
     mean: jax.Array
     log_std: jax.Array

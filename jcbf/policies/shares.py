@@ -52,8 +52,9 @@ def pair_inputs(agent_features: jax.Array, config: PolicyConfig) -> tuple[jax.Ar
 
 
 class ShareLogits(nn.Module):
-    """l_ij = g(x_ij) - g(x_ji) [E] (0 on masked edges), g = MLP + a linear head whose
-    initial weights are ~0 (so every share starts at ~1/2)."""
+    """l_ij = g(x_ij) - g(x_ji) [E], -inf on masked edges (so their share is exactly 0,
+    DESIGN 4's "0 off the neighbourhood"), g = MLP + a linear head whose initial weights
+    are ~0 (so every share starts at ~1/2)."""
 
     config: PolicyConfig
 
@@ -67,7 +68,7 @@ class ShareLogits(nn.Module):
         x_ij, x_ji = pair_inputs(agent_features, c)
         both = head(mlp(jnp.concatenate([x_ij, x_ji], axis=0)))[:, 0]
         e = x_ij.shape[0]
-        return jnp.where(edge_mask, both[:e] - both[e:], 0.0)
+        return jnp.where(edge_mask, both[:e] - both[e:], -jnp.inf)
 
 
 def shares_from_logits(logits: jax.Array) -> jax.Array:
