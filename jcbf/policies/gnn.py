@@ -63,30 +63,15 @@ from jcbf.config import CBF_PARAM_NAMES, PolicyConfig
 from jcbf.model.env import EnvParams, EnvState
 from jcbf.model.graph import Edges
 from jcbf.policies.features import LocalGraph, local_graph
+from jcbf.policies.layers import MLP
+from jcbf.policies.layers import hidden_init as _hidden_init
+from jcbf.policies.layers import small_init as _small_init
 from jcbf.policies.outputs import action_size
 from jcbf.policies.shares import ShareLogits
 
 NUM_CBF_PARAMS = len(CBF_PARAM_NAMES)
 # The state-dependent log-std offset lies in (-STD_OFFSET_BOUND, STD_OFFSET_BOUND).
 STD_OFFSET_BOUND = 2.0
-
-_hidden_init = nn.initializers.lecun_normal()
-# The actor head: 1% of LeCun scale, so the initial mean of z is ~0 (theta ~ (1, 1, 1.5, 1.5)).
-_small_init = nn.initializers.variance_scaling(1e-4, "fan_in", "truncated_normal")
-
-
-class MLP(nn.Module):
-    """``layers`` Dense(hidden) + tanh layers."""
-
-    hidden: int
-    layers: int
-
-    @nn.compact
-    def __call__(self, x):
-        for k in range(self.layers):
-            x = nn.tanh(nn.Dense(self.hidden, kernel_init=_hidden_init, name=f"dense_{k}")(x))
-        return x
-
 
 def mean_aggregate(messages: jax.Array, edges: Edges, n: int) -> jax.Array:
     """[N, H]: each receiver's mean of its real edges' messages [E, H] (already zero on

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 
 from jcbf.common.arrays import safe_norm
 from jcbf.config import PolicyConfig
+from jcbf.policies.layers import MLP, small_init
 
 SHARE_SCALE = 1.0 - 1e-5
 # Columns of the agent-edge features (jcbf.policies.features): p_j - p_i (0:2) and
@@ -60,11 +61,9 @@ class ShareLogits(nn.Module):
 
     @nn.compact
     def __call__(self, agent_features: jax.Array, edge_mask: jax.Array) -> jax.Array:
-        from jcbf.policies.gnn import MLP, _small_init  # the GNN's own layers
-
         c = self.config
         mlp = MLP(c.hidden, c.layers, name="g")
-        head = nn.Dense(1, kernel_init=_small_init, name="g_head")
+        head = nn.Dense(1, kernel_init=small_init, name="g_head")
         x_ij, x_ji = pair_inputs(agent_features, c)
         both = head(mlp(jnp.concatenate([x_ij, x_ji], axis=0)))[:, 0]
         e = x_ij.shape[0]
