@@ -112,16 +112,13 @@ def best_fixed(scenario, controller: ControllerConfig, search_seeds, grid, max_s
 
 def summarise(per_policy: list[dict[str, np.ndarray]]) -> list[dict]:
     """Per level: for each metric the mean ± std across policies (training seeds) of the
-    per-policy episode means, and every episode (of the first policy)."""
+    per-policy episode means (:func:`jcbf.paper.level_summary`), and every episode (of
+    the first policy)."""
     out = []
     for k in range(len(LEVELS)):
-        entry = {}
+        entry = ex.level_summary(per_policy, k, METRICS)
         for m in METRICS:
-            means = np.array([p[m][k].mean() for p in per_policy])
-            entry[m] = {"mean": float(means.mean()),
-                        "std": float(means.std(ddof=1)) if len(means) > 1 else 0.0,
-                        "per_policy": means.tolist(),
-                        "per_episode": per_policy[0][m][k].tolist()}
+            entry[m]["per_episode"] = per_policy[0][m][k].tolist()
         out.append(entry)
     return out
 

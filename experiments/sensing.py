@@ -68,14 +68,8 @@ def play(policy, params, seeds, levels) -> dict[str, np.ndarray]:
 
 def summary(per_policy: list[dict[str, np.ndarray]], level: int) -> dict:
     """For each metric: mean ± std across policies of their episode means at `level`,
-    and the per-policy means."""
-    out = {}
-    for m in METRICS:
-        means = np.array([p[m][level].mean() for p in per_policy])
-        out[m] = {"mean": float(means.mean()),
-                  "std": float(means.std(ddof=1)) if len(means) > 1 else 0.0,
-                  "per_policy": means.tolist()}
-    return out
+    and the per-policy means (:func:`jcbf.paper.level_summary`)."""
+    return ex.level_summary(per_policy, level, METRICS)
 
 
 def choose_margin(scores: list[dict]) -> int | None:

@@ -69,16 +69,7 @@ def random_share_nets(params, count: int, scale: float, seed: int = 0):
 
 def summary(per_policy: list[dict[str, np.ndarray]]) -> list[dict]:
     """Per level and metric: mean ± std over the policies of their episode means."""
-    out = []
-    for k in range(len(LEVELS)):
-        entry = {}
-        for m in METRICS:
-            means = np.array([p[m][k].mean() for p in per_policy])
-            entry[m] = {"mean": float(means.mean()),
-                        "std": float(means.std(ddof=1)) if len(means) > 1 else 0.0,
-                        "per_policy": means.tolist()}
-        out.append(entry)
-    return out
+    return [ex.level_summary(per_policy, k, METRICS) for k in range(len(LEVELS))]
 
 
 def one_scenario(name: str, args, seeds, max_steps) -> dict:

@@ -82,6 +82,23 @@ def make_state(params: env.EnvParams, positions, goals, obstacles, velocities=No
     )
 
 
+def agent0_observation(state: env.EnvState, params: env.EnvParams) -> dict:
+    """What agent 0 of a hand-built `state` would send its robot controller: its own
+    state, every other real agent as a neighbour and every real obstacle (the
+    controller itself drops what lies beyond sigma)."""
+    p, v = np.asarray(state.positions, float), np.asarray(state.velocities, float)
+    r = np.asarray(params.agent_radii, float)
+    live = np.flatnonzero(np.asarray(params.agent_mask))
+    obstacles = np.asarray(state.obstacles, float)
+    ro = np.asarray(params.obstacle_radii, float)
+    return {"position": p[0].tolist(), "velocity": v[0].tolist(),
+            "goal": np.asarray(state.goals[0], float).tolist(), "radius": float(r[0]),
+            "neighbours": [{"position": p[j].tolist(), "velocity": v[j].tolist(),
+                            "radius": float(r[j])} for j in live if j != 0],
+            "obstacles": [{"centre": obstacles[m].tolist(), "radius": float(ro[m])}
+                          for m in np.flatnonzero(np.asarray(params.obstacle_mask))]}
+
+
 def _controller_outputs(state, cbf_params, params):
     """What each agent computes: its QP after masking, and its control/status/slack."""
     problems = controller.agent_problems(state, cbf_params, params)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import make_params, make_scenario, make_state, perturbed
+from conftest import agent0_observation, make_params, make_scenario, make_state, perturbed
 from flax import struct
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -221,12 +221,7 @@ def test_robot_controller_and_artifact_carry_the_offset(tmp_path):
     theta = jax.jit(lambda key, s: policy(key, s))(jax.random.PRNGKey(0), state)
     reference = controls(state, theta, PARAMS)
     robot = RobotController(NET, TARGET, max_neighbours=2, max_obstacles=2)
-    obs = {"position": [-1.0, -1.0], "velocity": [0.1, 0.0], "goal": [1.2, 1.0],
-           "radius": 0.15,
-           "neighbours": [{"position": [-0.6, -0.9], "velocity": [0.0, 0.2], "radius": 0.15},
-                          {"position": [0.0, 1.5], "velocity": [0.0, 0.0], "radius": 0.15}],
-           "obstacles": [{"centre": [0.0, 0.0], "radius": 0.5},
-                         {"centre": [2.0, 1.5], "radius": 0.5}]}
+    obs = agent0_observation(state, PARAMS)
     cmd = robot.act(obs)
     np.testing.assert_allclose(cmd.u, reference.u[0], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(cmd.outputs["clf_offsets"],

@@ -40,6 +40,7 @@ from jcbf.paper.methods import (
     evaluate_random,
     evaluation_from_sweep,
     experiment_env_params,
+    level_summary,
     perception_metrics,
     write_evaluation,
 )
@@ -89,7 +90,8 @@ __all__ = [
     "evaluate_orca", "evaluate_random", "evaluation_from_sweep", "experiment_env_params",
     "format_cbf_params",
     "format_mean_std", "jsonable", "load_run", "log", "markdown_table", "method_results",
-    "methods_table", "metric_label", "metric_table_rows", "perception_metrics",
+    "level_summary", "methods_table", "metric_label", "metric_table_rows",
+    "perception_metrics",
     "seed_run_dirs", "trace_extremes", "train_config",
     "train_or_load", "write_evaluation", "write_json", "write_overall_summary", "write_text",
 ]

@@ -169,6 +169,20 @@ def write_evaluation(ev: Evaluation, out_dir: str | Path, meta: Mapping | None =
                                    record_keys=record_keys)
 
 
+def level_summary(per_policy: Sequence[Mapping[str, np.ndarray]], level: int,
+                  metrics: Sequence[str]) -> dict[str, dict]:
+    """For each metric: the mean ± std (ddof 1; 0 for one policy) across policies (e.g.
+    training seeds) of their episode means at perception `level`, and the per-policy
+    means; per_policy: :func:`perception_metrics` of each policy ([L, S] per metric)."""
+    out = {}
+    for m in metrics:
+        means = np.array([p[m][level].mean() for p in per_policy])
+        out[m] = {"mean": float(means.mean()),
+                  "std": float(means.std(ddof=1)) if len(means) > 1 else 0.0,
+                  "per_policy": means.tolist()}
+    return out
+
+
 def perception_metrics(policy, params: env.EnvParams, seeds: Sequence[int], levels,
                        keep: Sequence[str] | None = None) -> dict[str, np.ndarray]:
     """metric -> [L, S] (float64) of one policy on the seeds at every perception level
