@@ -122,6 +122,7 @@ class RobotController:
     # The outputs beyond the four gains that its policy declares
     # (jcbf.model.cbf_params.OutputField); the GNN and fixed CBFs declare none.
     output_fields: tuple = ()
+    _output_shapes: tuple = ()  # (key, shape) of output_fields in the packed command
 
     def __init__(self, net_params, policy_config: PolicyConfig = PolicyConfig(),
                  controller_config: ControllerConfig = ControllerConfig(), *,
@@ -144,6 +145,9 @@ class RobotController:
                               policy_config.max_obstacle_neighbours))
         self.policy_config = policy_config
         self.output_fields = output_fields(policy_config)
+        # (key, shape) of the declared outputs in the packed command, once, not per act.
+        self._output_shapes = core.robot_output_shapes(self.output_fields,
+                                                       self.max_neighbours)
         self.net_params = jax.device_put(jax.device_get(net_params))
         self.fixed_cbf_params = None
         self.source: dict[str, Any] = {"policy": "online"}
@@ -263,9 +267,7 @@ class RobotController:
         JSON). A bad observation raises InputError naming the field. One device call,
         one transfer in and one out (module docstring)."""
         padding = self.pad(observation, self._buffer)
-        out = core.unpack_output(self.packed_call()(padding.flat),
-                                 core.robot_output_shapes(self.output_fields,
-                                                          self.max_neighbours))
+        out = core.unpack_output(self.packed_call()(padding.flat), self._output_shapes)
         code = out["status"]
         return Command(u=out["u"], cbf_params=out["cbf_params"],
                        status="reached" if out["reached"] else qp.STATUS_NAMES[code],

@@ -95,8 +95,8 @@ class RobotOutput:
     eta_a, eta_o), status [] int32 (jcbf.model.qp codes, SOLVED when reached, as the
     env's ``info["status"]``), delta [] (the QP's slack, 0 unless moving), reached [] bool
     (within goal_tol of the goal); extras: the policy's declared outputs beyond the gains
-    (:mod:`jcbf.policies.outputs`), key -> [] or [2] (``radius_margins``, m;
-    ``clf_offsets``, m)."""
+    (:mod:`jcbf.policies.outputs`), key -> [] (``radius_margins``, m), [2]
+    (``clf_offsets``, m) or, per edge, [K] (``pair_shares``, one per neighbour slot)."""
 
     u: jax.Array
     cbf_params: jax.Array
@@ -233,24 +233,19 @@ OUTPUT_SIZE = 9
 
 
 def output_layout(extras=()) -> tuple:
-    """:data:`OUTPUT_LAYOUT` and then each declared output, in order: `extras` are keys
-    (scalar outputs) or (key, shape) pairs (e.g. ``("clf_offsets", (2,))``)."""
+    """:data:`OUTPUT_LAYOUT` and then each declared output, in the order given: `extras`
+    are (key, shape) pairs (:func:`robot_output_shapes`, e.g. ``("clf_offsets", (2,))``)."""
     layout, offset = list(OUTPUT_LAYOUT), OUTPUT_SIZE
-    for key, shape in _extra_shapes(extras):
-        layout.append((key, offset, shape))
+    for key, shape in extras:
+        layout.append((key, offset, tuple(shape)))
         offset += int(np.prod(shape, dtype=int))
     return tuple(layout)
 
 
 def output_size(extras=()) -> int:
-    """Length of the packed output: 9 plus the sizes of the declared outputs."""
-    return OUTPUT_SIZE + sum(int(np.prod(shape, dtype=int))
-                             for _, shape in _extra_shapes(extras))
-
-
-def _extra_shapes(extras) -> tuple[tuple[str, tuple[int, ...]], ...]:
-    return tuple((item, ()) if isinstance(item, str) else (item[0], tuple(item[1]))
-                 for item in extras)
+    """Length of the packed output: 9 plus the sizes of the declared (key, shape)
+    outputs."""
+    return OUTPUT_SIZE + sum(int(np.prod(shape, dtype=int)) for _, shape in extras)
 
 
 def pack_observation(obs: PaddedObservation, xp=np) -> jax.Array:
@@ -285,11 +280,10 @@ def pack_output(out: RobotOutput) -> jax.Array:
 def unpack_output(flat, extras=()) -> dict[str, Any]:
     """Host numpy fields of a packed output [9 + X]: u [2], cbf_params [4], status (int),
     delta (float), reached (bool), extras {key: float, or a list for a vector output}
-    (`extras`: keys or (key, shape) pairs, as :func:`output_layout`; packed sorted)."""
+    (`extras`: (key, shape) pairs, as :func:`output_layout`; packed in sorted-key order)."""
     flat = np.asarray(flat)
     values = {}
-    for key, offset, shape in output_layout(sorted(_extra_shapes(extras)))[
-            len(OUTPUT_LAYOUT):]:
+    for key, offset, shape in output_layout(sorted(extras))[len(OUTPUT_LAYOUT):]:
         value = flat[offset:offset + int(np.prod(shape, dtype=int))]
         values[key] = float(value[0]) if shape == () else value.reshape(shape).tolist()
     return {"u": flat[0:2], "cbf_params": flat[2:6], "status": int(flat[6]),
