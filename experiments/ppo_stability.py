@@ -181,6 +181,8 @@ VARIANTS = {
                  controller=dataclasses.replace(c.controller, draw_priorities=True))),
     "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0 at the end",
               lambda c: _ppo(target_kl=0.02, lr_decay_updates=c.updates)(c)),
+    "anneal": ("exploration annealed: log-std capped from -0.5 to -2.5 over the run",
+               lambda c: _ppo(std_decay_updates=c.updates, final_log_std=-2.5)(c)),
     # Beyond the gains (issue 26): the policy may also steer its CLF target, and (APG,
     # reciprocal rows) split each pair's barrier decrease by learned shares. Apply them
     # after "apg" and "reciprocal" (e.g. apg+reciprocal+share+target): every step of a

@@ -385,6 +385,14 @@ class PPOConfig:
     # redrawn when its environment's step counter is a multiple of noise_hold (and at
     # reset), so a sampled deviation persists; 1 = white noise at the control rate.
     noise_hold: int = 1
+    # Exploration annealed (issue 24): after every update the base log-std (the learned
+    # state-independent one) is capped at a level falling linearly from
+    # PolicyConfig.init_log_std to final_log_std over std_decay_updates updates, then held,
+    # so that the sampled policy PPO improves converges to the mean action that is
+    # deployed. A projection after the Adam steps: the next rollout's stored log-probs are
+    # those of the capped policy, so the ratio stays exact. None: no cap.
+    std_decay_updates: int | None = None
+    final_log_std: float = -2.5
     # Train under the sensing you deploy with (issue 27): perception levels
     # (PerceptionConfig), environment e of the batch sensing at level e % len(perception)
     # every update, so one batch can mix levels. () = perfect sensing (the paper's).
@@ -411,6 +419,12 @@ class PPOConfig:
         if self.lr_decay_updates is not None:
             check_int("lr_decay_updates", self.lr_decay_updates, 1)
         check_int("noise_hold", self.noise_hold, 1)
+        if self.std_decay_updates is not None:
+            check_int("std_decay_updates", self.std_decay_updates, 1)
+        if not (isinstance(self.final_log_std, int | float)
+                and math.isfinite(self.final_log_std) and -10.0 <= self.final_log_std <= 2.0):
+            raise InputError.for_field("final_log_std", f"must be a number in [-10, 2], "
+                                       f"got {self.final_log_std!r}")
         if self.objective not in OBJECTIVES:
             raise InputError.for_field("objective",
                                        f"must be one of {OBJECTIVES}, got {self.objective!r}")

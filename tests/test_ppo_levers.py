@@ -286,3 +286,46 @@ def test_perception_is_refused_with_capped_rows():
         PPOConfig(perception=("noise",))
     assert PPOConfig(perception=[{"position_noise": 0.01}]).perception == (
         PerceptionConfig(position_noise=0.01),)
+
+
+def test_annealed_std_cap_hand_values_and_projection():
+    config = dataclasses.replace(BASE, std_decay_updates=4, final_log_std=-2.5)
+    policy_config = dataclasses.replace(POLICY_CONFIG, init_log_std=-0.5)
+    caps = [float(ppo.log_std_cap(u, config, policy_config)) for u in (0, 1, 4, 9)]
+    np.testing.assert_allclose(caps, [-0.5, -1.0, -2.5, -2.5], rtol=1e-6)
+    params = policies.init(jax.random.PRNGKey(0), ENV_PARAMS, policy_config)
+    raised = {"params": {**params["params"], "log_std": jnp.array([-3.0, -1.0, 0.0, 0.5])}}
+    capped = ppo.cap_log_std(raised, -1.2)
+    np.testing.assert_array_equal(capped["params"]["log_std"],
+                                  np.float32([-3.0, -1.2, -1.2, -1.2]))
+    # Everything else is the same arrays.
+    for k in params["params"]:
+        if k != "log_std":
+            assert capped["params"][k] is raised["params"][k]
+
+
+def test_annealed_std_after_updates_is_at_most_the_cap_and_off_by_default(tmp_path):
+    config = dataclasses.replace(
+        TrainConfig(), scenario=None, scenario_file="tiny.json", updates=3,
+        checkpoint_every=3, eval_episodes=0, policy=POLICY_CONFIG,
+        ppo=dataclasses.replace(BASE, std_decay_updates=2, final_log_std=-2.0))
+    runner, rows = train.train(config, SCENARIO, tmp_path / "anneal", progress=False)
+    log_std = np.asarray(runner.net_params["params"]["log_std"])
+    assert np.all(log_std <= -2.0 + 1e-6)
+    # The logged mean follows the schedule: after update 1 the cap is -1.25.
+    assert rows[0]["log_std_mean"] <= -1.25 + 1e-6
+    assert rows[-1]["log_std_mean"] == pytest.approx(float(np.mean(log_std)))
+    plain, _ = train.train(dataclasses.replace(config, ppo=BASE), SCENARIO,
+                           tmp_path / "plain", progress=False)
+    # Without the schedule a few updates leave the log-std near its initial value.
+    assert np.all(np.abs(np.asarray(plain.net_params["params"]["log_std"])
+                         - POLICY_CONFIG.init_log_std) < 0.1)
+
+
+def test_annealed_std_config_errors_name_the_field():
+    from jcbf.common.errors import InputError
+
+    with pytest.raises(InputError, match="std_decay_updates"):
+        dataclasses.replace(BASE, std_decay_updates=0)
+    with pytest.raises(InputError, match="final_log_std"):
+        dataclasses.replace(BASE, final_log_std=float("nan"))

@@ -165,6 +165,12 @@ def build_parser() -> argparse.ArgumentParser:
                              "sees prio_j - prio_i on each neighbour (tie-breaking)")
     levers.add_argument("--noise-hold", type=int,
                         help="hold each exploration draw for this many steps (default 1)")
+    levers.add_argument("--std-decay-updates", type=int,
+                        help="anneal exploration: cap the log-std, falling linearly from "
+                             f"the initial {base.policy.init_log_std:g} to --final-log-std "
+                             "over this many updates, then held")
+    levers.add_argument("--final-log-std", type=float,
+                        help=f"the annealed log-std's end (default {base.ppo.final_log_std})")
     add_qp_rows_arguments(parser)
     parser.add_argument("--algo", choices=ALGOS,
                         help="ppo (default) or apg: the team return differentiated through "
@@ -193,6 +199,8 @@ _FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
     "--critic-learning-rate": ("critic_learning_rate", "ppo"),
     "--target-kl": ("target_kl", "ppo"), "--lr-decay-updates": ("lr_decay_updates", "ppo"),
     "--noise-hold": ("noise_hold", "ppo"),
+    "--std-decay-updates": ("std_decay_updates", "ppo"),
+    "--final-log-std": ("final_log_std", "ppo"),
 }
 # Flags that set a ControllerConfig field of the same name.
 _CONTROLLER_FLAGS = ("collision_penalty", "completion_bonus", "unfinished_cost")

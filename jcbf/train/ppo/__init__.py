@@ -17,10 +17,17 @@ from jcbf.train.ppo.losses import (
     ppo_loss,
 )
 from jcbf.train.ppo.state import Transition, init_runner, make_optimizer
-from jcbf.train.ppo.update import compile_update, compiled_update, update
+from jcbf.train.ppo.update import (
+    cap_log_std,
+    compile_update,
+    compiled_update,
+    log_std_cap,
+    update,
+)
 
 __all__ = [
-    "NoiseSampler", "Transition", "clipped_policy_loss", "clipped_value_loss", "collect",
-    "compile_update", "compiled_update", "gae_inputs", "init_runner", "make_optimizer",
-    "normalize_advantages", "ppo_loss", "update",
+    "NoiseSampler", "Transition", "cap_log_std", "clipped_policy_loss",
+    "clipped_value_loss", "collect", "compile_update", "compiled_update", "gae_inputs",
+    "init_runner", "log_std_cap", "make_optimizer", "normalize_advantages", "ppo_loss",
+    "update",
 ]

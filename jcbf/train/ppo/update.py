@@ -16,7 +16,8 @@ pytree, :class:`~jcbf.train.state.RunnerState`:
 The options of issue 24 (:class:`~jcbf.config.PPOConfig`) enter here: running return
 statistics for the critic's targets (``value_norm``, :mod:`jcbf.train.ppo.value_norm`),
 the unclipped value loss, separate actor and critic clips and learning rates, a learning
-rate decay, the KL guard (``target_kl``) and held exploration noise (in collect). Every
+rate decay, the KL guard (``target_kl``), held exploration noise (in collect) and
+annealed exploration (``std_decay_updates``, :func:`cap_log_std`). Every
 update logs the explained variance of the critic, the KL and the clip fraction.
 
 The environment axis is sharded over ``jax.devices()`` (:mod:`jcbf.train.sharding`); the
@@ -116,6 +117,9 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
     (net_params, opt_state, _), parts = jax.lax.scan(
         epoch, (runner.net_params, runner.opt_state, jnp.zeros((), bool)),
         jax.random.split(key_epochs, ppo_config.epochs))
+    if ppo_config.std_decay_updates is not None:
+        net_params = cap_log_std(net_params, log_std_cap(runner.update + 1, ppo_config,
+                                                         policy_config))
     runner = runner.replace(net_params=net_params, opt_state=opt_state, key=key,
                             update=runner.update + 1)
     metrics = episode_summary(episodes)
@@ -125,12 +129,32 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
     metrics["approx_kl_max"] = jnp.max(parts["approx_kl"])
     metrics["steps_taken"] = steps_taken
     metrics["explained_variance"] = explained
+    metrics["log_std_mean"] = jnp.mean(net_params["params"]["log_std"])
     metrics["value_mean"] = (jnp.mean(transitions.team_value) if team else
                              masked_mean(transitions.value, transitions.active))
     if ppo_config.value_norm:
         metrics["return_mean"], metrics["return_std"] = value_norm.moments(
             runner.algo_state)
     return runner, metrics
+
+
+def log_std_cap(update, ppo_config: PPOConfig, policy_config: PolicyConfig):
+    """The annealed exploration's ceiling on the base log-std after `update` updates
+    (scalar): ``init + (final - init) min(update / std_decay_updates, 1)``, from
+    PolicyConfig.init_log_std to PPOConfig.final_log_std."""
+    start, end = policy_config.init_log_std, ppo_config.final_log_std
+    fraction = jnp.minimum(jnp.asarray(update, jnp.float32)
+                           / ppo_config.std_decay_updates, 1.0)
+    return start + (end - start) * fraction
+
+
+def cap_log_std(net_params, cap):
+    """`net_params` with the learned base log-std [A] (``params["log_std"]``) clipped to at
+    most `cap`: a projection onto the annealed exploration's feasible set. A
+    state-dependent offset (PolicyConfig.state_dependent_std) stays bounded around it."""
+    inner = dict(net_params["params"])
+    inner["log_std"] = jnp.minimum(inner["log_std"], cap)
+    return {**net_params, "params": inner}
 
 
 # Not donating the runner: a checkpoint of it may still be in flight when the next
