@@ -172,6 +172,9 @@ VARIANTS = {
     "critic": ("running return normalisation, no value clip, the critic's own clip",
                _ppo(value_norm=True, clip_value=False, critic_max_grad_norm=0.5)),
     "hold10": ("exploration noise held for 10 steps (0.5 s)", _ppo(noise_hold=10)),
+    "hold50": ("exploration noise held for 50 steps (2.5 s)", _ppo(noise_hold=50)),
+    "hold500": ("exploration noise held for a whole episode (500 steps): each agent a "
+                "persistent random bias", _ppo(noise_hold=500)),
     "std_low": ("initial exploration std exp(-1.5) = 0.22 in z, not exp(-0.5) = 0.61",
                 lambda c: dataclasses.replace(c, policy=dataclasses.replace(
                     c.policy, init_log_std=-1.5))),

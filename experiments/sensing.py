@@ -24,9 +24,12 @@ perfect sensing (its own noise-free success, the goal's denominator):
   collision deeper than 1 mm and the highest episode success wins (the smallest such
   margin on ties); the test seeds never choose anything.
 
-Collisions are judged on the true state and radii. ORCA's row is not played here: the
-RVO2 simulator has no perception model; its noise-free row on these layouts is in
-docs/failures/orca.
+* ``orca`` (``--orca on``, the default with pyrvo): ORCA's parameters searched at perfect
+  sensing on the search seeds (as in docs/failures/orca), then its margin as the fixed
+  CBF's; every agent computes its ORCA velocity from its own sensed view
+  (:func:`jcbf.baselines.orca.orca_episode`).
+
+Collisions are judged on the true state and radii.
 
 Writes in OUT: results.json (every method x sensing: means, std, per-episode values;
 the margin search), table.md.
@@ -42,6 +45,7 @@ import numpy as np
 
 from jcbf import paper as ex
 from jcbf import sweep
+from jcbf.baselines import orca
 from jcbf.cli.common import Parser, cli_main, parse_perception
 from jcbf.common.errors import InputError
 from jcbf.common.files import write_json, write_text
@@ -61,9 +65,24 @@ def run_dirs(path: Path) -> list[Path]:
     return ex.seed_run_dirs(path, "--runs")
 
 
+@dataclasses.dataclass(frozen=True)
+class ORCAMethod:
+    """ORCA with these parameters, played at perception levels by
+    :func:`jcbf.baselines.orca.orca_episodes` (each agent acts on its own sensed view)."""
+
+    config: orca.ORCAConfig
+
+
 def play(policy, params, seeds, levels) -> dict[str, np.ndarray]:
-    """metric -> [L, S] of one policy at every level of `levels` (stacked)."""
-    return ex.perception_metrics(policy, params, seeds, levels, METRICS)
+    """metric -> [L, S] of one policy at every level of `levels` (a list of
+    PerceptionConfig): CBF policies in one compiled program, ORCA level by level."""
+    if isinstance(policy, ORCAMethod):
+        played = [orca.orca_episodes(params, seeds, policy.config, perception=level)[1]
+                  for level in levels]
+        return {m: np.stack([np.asarray(p[m], np.float64) for p in played])
+                for m in METRICS}
+    return ex.perception_metrics(policy, params, seeds, perception.stack_levels(levels),
+                                 METRICS)
 
 
 def summary(per_policy: list[dict[str, np.ndarray]], level: int) -> dict:
@@ -88,8 +107,7 @@ def margin_row(policies, params, deploy: PerceptionConfig, margins, search_seeds
     `policies` (training seeds) and chosen by :func:`choose_margin`; then the chosen one
     on the test seeds, deployed and at perfect sensing. Keys margin_search, margin, and
     deployed / perfect (summaries across policies) when a margin qualifies."""
-    with_margin = perception.stack_levels([dataclasses.replace(deploy, margin=float(m))
-                                           for m in margins])
+    with_margin = [dataclasses.replace(deploy, margin=float(m)) for m in margins]
     searched = [play(policy, params, search_seeds, with_margin) for policy in policies]
     scores = [{m: float(np.mean([s[m][k].mean() for s in searched])) for m in METRICS}
               for k in range(len(margins))]
@@ -99,8 +117,7 @@ def margin_row(policies, params, deploy: PerceptionConfig, margins, search_seeds
              "margin": None if chosen is None else float(margins[chosen])}
     if chosen is not None:
         margin = entry["margin"]
-        levels = perception.stack_levels([dataclasses.replace(deploy, margin=margin),
-                                          PerceptionConfig(margin=margin)])
+        levels = [dataclasses.replace(deploy, margin=margin), PerceptionConfig(margin=margin)]
         ex.log(f"margin {margin:g} m on the test seeds")
         played = [play(policy, params, test_seeds, levels) for policy in policies]
         entry.update(deployed=summary(played, 0), perfect=summary(played, 1))
@@ -108,12 +125,13 @@ def margin_row(policies, params, deploy: PerceptionConfig, margins, search_seeds
 
 
 def experiment(runs: Path, scenario_name: str, deploy: PerceptionConfig, margins,
-               test_seeds, search_seeds, grid, max_steps) -> dict:
+               test_seeds, search_seeds, grid, max_steps, with_orca: bool = False,
+               orca_grid=None) -> dict:
     scenario = get_scenario(scenario_name)
     policies = [ex.load_run(d, field="runs") for d in run_dirs(runs)]
     controller = policies[0].controller
     params = env.make_env_params(scenario, controller, max_steps=max_steps)
-    both = perception.stack_levels([deploy, PerceptionConfig()])
+    both = [deploy, PerceptionConfig()]
     ex.log(f"online: {len(policies)} training seeds at the deployed and perfect sensing")
     online = [play(OnlineCBF(net_params=p.net_params, env_params=params, config=p.policy),
                    params, test_seeds, both) for p in policies]
@@ -132,6 +150,18 @@ def experiment(runs: Path, scenario_name: str, deploy: PerceptionConfig, margins
     if "deployed" in entry:
         entry["noise_free"] = results["online"]["perfect"]
     results["online_floor"] = entry
+
+    if with_orca:
+        # ORCA's own parameters searched at perfect sensing on the search seeds
+        # (docs/failures/orca's search), then its margin as the fixed CBF's.
+        orca_grid = orca.search_grid(float(params.sigma)) if orca_grid is None else orca_grid
+        ex.log(f"orca: {len(orca_grid)} parameter sets on the search seeds")
+        config, _ = orca.search(params, search_seeds, orca_grid)
+        ex.log(f"orca time horizon {config.time_horizon:g} s, noise {config.noise:g} m/s: "
+               f"{len(margins)} margins on the search seeds")
+        results["orca"] = {"orca_config": dataclasses.asdict(config),
+                           **margin_row([ORCAMethod(config)], params, deploy, margins,
+                                        search_seeds, test_seeds)}
 
     result, by_rank = ex.fixed.search_grid(scenario, grid, search_seeds, controller,
                                            max_steps)
@@ -171,6 +201,13 @@ def table(results: dict, deploy_text: str) -> str:
         rows.append((f"fixed CBF {tuple(round(v, 3) for v in fixed['cbf_params'])}, best "
                      f"margin {'none collision-free' if margin is None else f'{margin:g} m'}",
                      fixed))
+    searched_orca = results.get("orca", {})
+    if searched_orca:
+        c, margin = searched_orca["orca_config"], searched_orca["margin"]
+        rows.append((f"ORCA (time horizon {c['time_horizon']:g} s, noise {c['noise']:g} m/s, "
+                     f"searched), best margin "
+                     f"{'none collision-free' if margin is None else f'{margin:g} m'}",
+                     searched_orca))
     lines = [f"Deployed sensing: `{deploy_text}`. Test seeds "
              f"{results['test_seeds'][0]}..{results['test_seeds'][-1]}.\n",
              "| method | episode success, deployed | deep collisions / episode, deployed | "
@@ -190,7 +227,8 @@ def table(results: dict, deploy_text: str) -> str:
                      f"{cell(entry, 'deployed', 'spl')} | "
                      f"{cell(entry, 'deployed', 'min_clearance', '{:.3f}')} | "
                      f"{cell(entry, 'perfect', 'episode_success')} | {ratio} |")
-    for what, entry in (("The fixed CBF's margin", fixed), ("The online CBF's floor", floor)):
+    for what, entry in (("The fixed CBF's margin", fixed), ("The online CBF's floor", floor),
+                        ("ORCA's margin", searched_orca)):
         if entry.get("margin_search"):
             lines += ["", f"{what} search (search seeds, deployed sensing):", "",
                       "| margin (m) | episode success | deep collisions / episode |",
@@ -212,6 +250,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=20,
                         help="test seeds 0..S-1 and search seeds 1000.. (default 20)")
     parser.add_argument("--search-first-seed", type=int, default=ex.SEARCH_FIRST_SEED)
+    parser.add_argument("--orca", choices=("on", "off"), default="on" if orca.available()
+                        else "off", help="ORCA's row, each agent acting on its sensed view "
+                        "(default on when pyrvo is installed)")
     parser.add_argument("--out", default="results/sensing")
     parser.add_argument("--quick", action="store_true",
                         help="smoke test: 2 seeds, a 2 x 2 grid, 20-step episodes")
@@ -229,6 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     if any(not np.isfinite(m) or m < 0 for m in margins):
         raise InputError(f"--margins: must be finite and >= 0, got {args.margins!r}")
     run_dirs(Path(args.runs))  # refuse a missing run before any work
+    with_orca = args.orca == "on"
+    if with_orca and not orca.available():
+        raise InputError(f"--orca on: {orca.INSTALL_HINT}")
     seeds = QUICK["seeds"] if args.quick else check_int("--seeds", args.seeds, 1)
     search_seeds, test_seeds = ex.split_seeds(seeds, search_first=args.search_first_seed)
     grid = QUICK["grid"] if args.quick else sweep.DEFAULT_GRID
@@ -236,7 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     results = {"scenario": args.scenario, "deploy": args.deploy, "test_seeds": test_seeds,
                "search_seeds": search_seeds, "margins": list(margins),
                **experiment(Path(args.runs), args.scenario, deploy[0], margins, test_seeds,
-                            search_seeds, grid, max_steps)}
+                            search_seeds, grid, max_steps, with_orca,
+                            orca.search_grid()[:2] if args.quick else None)}
     out = Path(args.out)
     write_json(out / "results.json", results, "results")
     write_text(out / "table.md", table(results, args.deploy), "table")

@@ -18,6 +18,7 @@ import pytest
 from conftest import make_scenario
 
 from jcbf import paper as ex
+from jcbf.baselines import orca
 from jcbf.cli import experiments as excli
 from jcbf.common.errors import InputError
 from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
@@ -698,4 +699,9 @@ def test_sensing_script_quick(tmp_path):
     assert results["online"]["policy_outputs"] == ["gains", "margin"]
     assert len(results["fixed"]["margin_search"]) == 6
     assert len(results["online_floor"]["margin_search"]) == 6
-    assert "ratio deployed / perfect" in (tmp_path / "out" / "table.md").read_text()
+    table = (tmp_path / "out" / "table.md").read_text()
+    assert "ratio deployed / perfect" in table
+    if orca.available():  # ORCA's row, its agents acting on their sensed views
+        assert len(results["orca"]["margin_search"]) == 6
+        assert results["orca"]["orca_config"]["time_horizon"] > 0
+        assert "ORCA (time horizon" in table

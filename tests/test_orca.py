@@ -14,6 +14,7 @@ from conftest import make_scenario
 from jcbf.baselines import orca
 from jcbf.cli import orca as orca_cli
 from jcbf.common.errors import InputError
+from jcbf.config import PerceptionConfig
 from jcbf.model import env
 from jcbf.policies import FixedCBF
 from jcbf.rollout.records import controller_of, load_rollout
@@ -121,3 +122,71 @@ def test_search_ranks_collision_free_first_then_success_then_spl():
     assert len(grid) == len(orca.SEARCH_TIME_HORIZONS) * len(orca.SEARCH_NOISES)
     assert all(c.neighbour_dist == 2.0 and c.time_horizon == c.obstacle_time_horizon
                for c in grid)
+
+
+# Sensing levels: one that changes nothing (its fallback only acts on dropped messages,
+# and none drop), so it runs the per-agent private simulators of sensed ORCA with exact
+# views; and a noisy, late one.
+INERT = PerceptionConfig(drop_fallback="reciprocal")
+NOISY = PerceptionConfig(position_noise=0.02, velocity_noise=0.05, delay=2, drop=0.2)
+
+
+def test_sensed_orca_with_exact_views_follows_the_shared_simulator():
+    """Two independent paths: every agent's private simulator holding the true state
+    must give the velocities the one shared simulator gives (RVO2 computes in float32;
+    the private path integrates in float64, so they agree to round-off over a while)."""
+    pytest.importorskip("pyrvo")
+    params = env.make_env_params(SWAP)
+    shared = orca.orca_episode(params, seed=1, num_steps=60)
+    private = orca.orca_episode(params, seed=1, num_steps=60, perception=INERT)
+    np.testing.assert_allclose(private.positions, shared.positions, atol=1e-4)
+    assert np.abs(shared.controls).max() > 0.1  # the agents moved
+
+
+def test_sensed_orca_is_reproducible_and_sees_the_noise():
+    pytest.importorskip("pyrvo")
+    params = env.make_env_params(SWAP)
+    a = orca.orca_episode(params, seed=2, num_steps=80, perception=NOISY)
+    b = orca.orca_episode(params, seed=2, num_steps=80, perception=NOISY)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    exact = orca.orca_episode(params, seed=2, num_steps=80)
+    assert np.abs(a.positions - exact.positions).max() > 1e-3
+    np.testing.assert_array_equal(a.positions[0], exact.positions[0])  # same layout
+
+
+def _two_agents_sensed(level):
+    """A private view: agent 0 at rest at the origin bound for +x, agent 1 coming
+    head-on at u_max from 1 m ahead."""
+    pyrvo = pytest.importorskip("pyrvo")
+    sensed = orca._SensedORCA(pyrvo, orca.ORCAConfig(noise=0.0), level, seed=0,
+                              real=np.array([0, 1]), radii=np.array([0.15, 0.15]),
+                              obstacles=np.zeros((0, 2)), obstacle_radii=np.zeros(0),
+                              u_max=0.5, dt=0.05)
+    pos = np.array([[0.0, 0.0], [1.0, 0.0]])
+    vel = np.array([[0.0, 0.0], [-0.5, 0.0]])
+    return sensed, pos, vel
+
+
+def test_a_dropped_message_is_a_neighbour_at_rest():
+    sensed, pos, vel = _two_agents_sensed(PerceptionConfig(drop=1.0))
+    dropped = sensed.velocity(0, pos, vel, pos, vel, np.array([0.5, 0.0]))
+    exact, _, _ = _two_agents_sensed(INERT)
+    at_rest = vel.copy()
+    at_rest[1] = 0.0
+    np.testing.assert_allclose(dropped, exact.velocity(0, pos, vel, pos, at_rest,
+                                                       np.array([0.5, 0.0])), atol=1e-6)
+    # And a head-on neighbour seen moving is avoided harder than one seen at rest.
+    moving = exact.velocity(0, pos, vel, pos, vel, np.array([0.5, 0.0]))
+    assert moving[0] < dropped[0] - 1e-3
+
+
+def test_a_margin_grows_only_the_observers_own_radius():
+    sensed, pos, vel = _two_agents_sensed(PerceptionConfig(margin=0.2))
+    # Agent 1 at rest 0.7 m ahead: with radii 0.15 + 0.15 + 0.2 the time-horizon cone
+    # is wider, so going straight at it is slowed more than without the margin.
+    pos[1] = [0.7, 0.0]
+    vel[1] = 0.0
+    wide = sensed.velocity(0, pos, vel, pos, vel, np.array([0.5, 0.0]))
+    exact, _, _ = _two_agents_sensed(INERT)
+    narrow = exact.velocity(0, pos, vel, pos, vel, np.array([0.5, 0.0]))
+    assert wide[0] < narrow[0] - 1e-3

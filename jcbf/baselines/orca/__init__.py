@@ -34,6 +34,7 @@ import numpy as np
 
 from jcbf.common.errors import InputError
 from jcbf.common.validate import check_int, check_number
+from jcbf.config import PerceptionConfig
 from jcbf.model import env, qp
 from jcbf.rollout.scan import Trajectory, trajectory_metrics
 
@@ -94,11 +95,70 @@ def initial_state(params: env.EnvParams, seed: int) -> env.EnvState:
     return jax.device_get(env.reset(key_reset, params))
 
 
+def _is_perfect(perception: PerceptionConfig | None) -> bool:
+    return perception is None or perception == PerceptionConfig()
+
+
+class _SensedORCA:
+    """Each agent's ORCA velocity from its own sensed view (:func:`orca_episode` under a
+    perception level): for agent i a private RVO2 simulator holds every other agent where
+    i senses it (delayed, noisy, its velocity 0 when the message dropped), i itself at
+    its true state with its radius grown by the level's margin, and the obstacle disks
+    where i senses them (each centre with its own noise); one ORCA step of that simulator
+    gives i's velocity. The draws follow :func:`jcbf.model.perception.perceive`'s model
+    (Gaussian noise per observer, neighbour or obstacle, and step; own state exact), from
+    a numpy generator of the seed's own."""
+
+    def __init__(self, pyrvo, config: ORCAConfig, perception: PerceptionConfig, seed: int,
+                 real, radii, obstacles, obstacle_radii, u_max: float, dt: float):
+        self.pyrvo, self.config, self.level = pyrvo, config, perception
+        self.rng = np.random.default_rng([int(seed), 0x5e75])
+        self.real, self.radii, self.u_max, self.dt = real, radii, u_max, dt
+        self.obstacles, self.obstacle_radii = obstacles, obstacle_radii
+
+    def velocity(self, i: int, pos_now, vel_now, pos_old, vel_old, pref) -> np.ndarray:
+        """Agent i's ORCA velocity [2] (m/s) from its view: true own state pos_now[i],
+        vel_now[i]; every other agent at its delayed state pos_old, vel_old [N, 2]."""
+        c, level, rng = self.config, self.level, self.rng
+        sim = self.pyrvo.RVOSimulator(self.dt, c.neighbour_dist, c.max_neighbours,
+                                      c.time_horizon, c.obstacle_time_horizon, 0.15,
+                                      self.u_max)
+        me = None
+        for j in self.real:
+            if j == i:
+                p, v, r = pos_now[i], vel_now[i], self.radii[i] + level.margin
+            else:
+                p = pos_old[j] + level.position_noise * rng.standard_normal(2)
+                v = vel_old[j] + level.velocity_noise * rng.standard_normal(2)
+                if rng.random() < level.drop:
+                    v = np.zeros(2)
+                r = self.radii[j]
+            k = sim.add_agent((float(p[0]), float(p[1])), c.neighbour_dist, c.max_neighbours,
+                              c.time_horizon, c.obstacle_time_horizon, float(r), self.u_max)
+            sim.set_agent_velocity(k, (float(v[0]), float(v[1])))
+            # Only i's own preference enters i's velocity; the others keep theirs.
+            sim.set_agent_pref_velocity(k, tuple(map(float, pref if j == i else v)))
+            if j == i:
+                me = k
+        for centre, radius in zip(self.obstacles, self.obstacle_radii, strict=True):
+            seen = centre + level.position_noise * rng.standard_normal(2)
+            sim.add_obstacle(circumscribed_polygon(seen, float(radius), c.polygon_sides))
+        sim.process_obstacles()
+        sim.do_step()
+        return np.asarray(sim.get_agent_velocity(me).to_tuple())
+
+
 def orca_episode(params: env.EnvParams, seed: int, config: ORCAConfig = ORCAConfig(),
-                 num_steps: int | None = None) -> Trajectory:
+                 num_steps: int | None = None,
+                 perception: PerceptionConfig | None = None) -> Trajectory:
     """One ORCA episode of `seed`, untrimmed (frozen after the end) like jcbf's
     rollouts: a Trajectory of numpy arrays with leading time axes of num_steps (default
-    the episode cap) steps."""
+    the episode cap) steps.
+
+    `perception` (default perfect): every agent's velocity comes from what it senses at
+    that level (noise, delay, dropped velocities, a margin on its own radius), as the CBF
+    methods' QPs do under :mod:`jcbf.model.perception`; the motion, metrics and causes
+    use the true state. Perfect sensing runs the one shared simulator, unchanged."""
     pyrvo = _pyrvo()
     state = initial_state(params, seed)
     num_steps = int(params.max_steps) if num_steps is None else int(num_steps)
@@ -119,6 +179,12 @@ def orca_episode(params: env.EnvParams, seed: int, config: ORCAConfig = ORCAConf
         sim.add_obstacle(circumscribed_polygon(centre, float(radius), config.polygon_sides))
     sim.process_obstacles()
     rng = np.random.default_rng([int(seed), 0x0bca])
+    sensed = None
+    if not _is_perfect(perception):
+        sensed = _SensedORCA(pyrvo, config, perception, seed, real, radii,
+                             np.asarray(state.obstacles, np.float64)[obstacle_mask],
+                             np.asarray(params.obstacle_radii, np.float64)[obstacle_mask],
+                             u_max, dt)
 
     n = positions.shape[0]
     pos = np.repeat(positions[None], num_steps + 1, axis=0)
@@ -127,9 +193,14 @@ def orca_episode(params: env.EnvParams, seed: int, config: ORCAConfig = ORCAConf
     reached[0] = np.asarray(state.reached)
     rewards = np.zeros((num_steps, n))
     frozen = np.zeros(n, bool)
+    # True velocities [T + 1, N] (the controls applied), for the delayed views.
+    vel = np.zeros((num_steps + 1, n, 2))
+    vel[0] = np.asarray(state.velocities, np.float64)
+    delay = 0 if sensed is None else int(perception.delay)
     length = num_steps
     for t in range(num_steps):
         now = pos[t]
+        prefs = {}
         for k, i in zip(ids, real, strict=True):
             if reached[t, i]:
                 if not frozen[i]:
@@ -144,15 +215,23 @@ def orca_episode(params: env.EnvParams, seed: int, config: ORCAConfig = ORCAConf
             angle, size = rng.uniform(0.0, 2 * math.pi), rng.uniform(0.0, config.noise)
             pref = to_goal / max(dist, 1e-9) * speed + size * np.array([math.cos(angle),
                                                                         math.sin(angle)])
+            prefs[i] = pref
             sim.set_agent_pref_velocity(k, (float(pref[0]), float(pref[1])))
-        sim.do_step()
         nxt = now.copy()
-        for k, i in zip(ids, real, strict=True):
-            nxt[i] = sim.get_agent_position(k).to_tuple()
+        if sensed is None:
+            sim.do_step()
+            for k, i in zip(ids, real, strict=True):
+                nxt[i] = sim.get_agent_position(k).to_tuple()
+        else:
+            old = max(t - delay, 0)
+            for i, pref in prefs.items():
+                nxt[i] = now[i] + dt * sensed.velocity(i, now, vel[t], pos[old], vel[old],
+                                                       pref)
         u = (nxt - now) / dt
         u[reached[t]] = 0.0
         nxt[reached[t]] = now[reached[t]]
         controls[t] = u
+        vel[t + 1] = u
         # jcbf's navigation reward (DESIGN 1), without infeasibility: no QP is solved.
         to_goal = goals - now
         direction = to_goal / np.maximum(np.linalg.norm(to_goal, axis=-1), 1e-9)[:, None]
@@ -182,10 +261,12 @@ _batch_metrics = jax.jit(lambda trajs, params: jax.lax.map(
 
 
 def orca_episodes(params: env.EnvParams, seeds: Sequence[int],
-                  config: ORCAConfig = ORCAConfig(), num_steps: int | None = None):
+                  config: ORCAConfig = ORCAConfig(), num_steps: int | None = None,
+                  perception: PerceptionConfig | None = None):
     """ORCA on every seed -> (Trajectory [S] of numpy arrays, metrics dict of [S]): the
-    same metrics and failure causes as every jcbf method."""
-    trajs = [orca_episode(params, s, config, num_steps) for s in seeds]
+    same metrics and failure causes as every jcbf method; `perception` as
+    :func:`orca_episode`'s."""
+    trajs = [orca_episode(params, s, config, num_steps, perception) for s in seeds]
     stacked = jax.tree.map(lambda *x: np.stack(x), *trajs)
     metrics = jax.device_get(_batch_metrics(jax.tree.map(jnp.asarray, stacked), params))
     return stacked, {k: np.asarray(v) for k, v in metrics.items()}
