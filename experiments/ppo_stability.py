@@ -165,6 +165,7 @@ def _controller(**kw):
 VARIANTS = {
     "base": ("jcbf.train's defaults", lambda c: c),
     "gamma999": ("gamma = 0.999 (a horizon of ~1000 steps, not ~100)", _ppo(gamma=0.999)),
+    "gamma995": ("gamma = 0.995 (a horizon of ~200 steps)", _ppo(gamma=0.995)),
     "bonus": ("completion bonus 100 when the last agent reaches",
               _controller(completion_bonus=100.0)),
     "unfinished": ("cost 0.5 per agent-step away from the goal",
