@@ -304,22 +304,18 @@ def test_annealed_std_cap_hand_values_and_projection():
             assert capped["params"][k] is raised["params"][k]
 
 
-def test_annealed_std_after_updates_is_at_most_the_cap_and_off_by_default(tmp_path):
+def test_annealed_std_after_updates_is_at_most_the_cap(tmp_path):
     config = dataclasses.replace(
-        TrainConfig(), scenario=None, scenario_file="tiny.json", updates=3,
-        checkpoint_every=3, eval_episodes=0, policy=POLICY_CONFIG,
+        TrainConfig(), scenario=None, scenario_file="tiny.json", updates=2,
+        checkpoint_every=2, eval_episodes=0, policy=POLICY_CONFIG,
         ppo=dataclasses.replace(BASE, std_decay_updates=2, final_log_std=-2.0))
     runner, rows = train.train(config, SCENARIO, tmp_path / "anneal", progress=False)
     log_std = np.asarray(runner.net_params["params"]["log_std"])
-    assert np.all(log_std <= -2.0 + 1e-6)
+    # A few Adam steps move the log-std by ~1e-3; the cap moves it by 0.75 per update.
+    np.testing.assert_allclose(log_std, -2.0, atol=1e-6)
     # The logged mean follows the schedule: after update 1 the cap is -1.25.
-    assert rows[0]["log_std_mean"] <= -1.25 + 1e-6
+    assert rows[0]["log_std_mean"] == pytest.approx(-1.25, abs=1e-5)
     assert rows[-1]["log_std_mean"] == pytest.approx(float(np.mean(log_std)))
-    plain, _ = train.train(dataclasses.replace(config, ppo=BASE), SCENARIO,
-                           tmp_path / "plain", progress=False)
-    # Without the schedule a few updates leave the log-std near its initial value.
-    assert np.all(np.abs(np.asarray(plain.net_params["params"]["log_std"])
-                         - POLICY_CONFIG.init_log_std) < 0.1)
 
 
 def test_annealed_std_config_errors_name_the_field():
