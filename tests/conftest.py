@@ -21,13 +21,6 @@ from pathlib import Path
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(Path(__file__).resolve().parents[1] / ".cache" / "jax-tests"))
 
-# Compiling is most of the suite's time on a fresh clone: the tests ask XLA's CPU backend
-# for its cheapest code generation (no LLVM optimisation passes). The programs compute the
-# same operations, and every test compares runs made under the same flags (or against
-# tolerances), so only speed changes; the workers and CLI subprocesses inherit it.
-os.environ.setdefault("XLA_FLAGS", "--xla_backend_optimization_level=0 "
-                      "--xla_llvm_disable_expensive_passes=true")
-
 import jax  # noqa: E402  (after the cache folder is set, before anything compiles)
 import jax.numpy as jnp
 import numpy as np
