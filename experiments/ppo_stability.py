@@ -185,6 +185,9 @@ VARIANTS = {
                  controller=dataclasses.replace(c.controller, draw_priorities=True))),
     "guard": ("KL guard (target 0.02) and a linear learning-rate decay to 0 at the end",
               lambda c: _ppo(target_kl=0.02, lr_decay_updates=c.updates)(c)),
+    "warmup": ("phase warm-up: one episode length played and discarded before training, "
+               "so updates see every phase of the episodes from the start",
+               _ppo(warmup=True)),
     "anneal": ("exploration annealed: log-std capped from -0.5 to -2.5 over the run",
                lambda c: _ppo(std_decay_updates=c.updates, final_log_std=-2.5)(c)),
     # Beyond the gains (issue 26): the policy may also steer its CLF target, and (APG,

@@ -393,6 +393,13 @@ class PPOConfig:
     # those of the capped policy, so the ratio stays exact. None: no cap.
     std_decay_updates: int | None = None
     final_log_std: float = -2.5
+    # Phase warm-up (issue 24): the staggered clocks spread the time-outs, but every
+    # environment still starts from its reset layout, so update k trains only on the first
+    # 8 k steps of episodes (the gap of narrow_passage is not reached before update ~15,
+    # and the end of an episode not before update ~60). With warmup, a fresh run first
+    # plays ceil(max_steps / num_steps) rollouts under the initial policy and discards
+    # them, so training starts from episodes spread over all their phases.
+    warmup: bool = False
     # Train under the sensing you deploy with (issue 27): perception levels
     # (PerceptionConfig), environment e of the batch sensing at level e % len(perception)
     # every update, so one batch can mix levels. () = perfect sensing (the paper's).
@@ -410,7 +417,7 @@ class PPOConfig:
                                                      for level in levels):
             raise InputError.for_field("perception", f"must be a tuple of PerceptionConfig "
                                        f"levels, got {self.perception!r}")
-        for name in ("clip_value", "value_norm"):
+        for name in ("clip_value", "value_norm", "warmup"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError.for_field(name, f"must be a bool, got {getattr(self, name)!r}")
         for name in ("critic_max_grad_norm", "critic_learning_rate", "target_kl"):

@@ -620,7 +620,7 @@ def test_stability_variants_change_only_their_levers():
                 "target2": ["policy.outputs", "policy.target_max"],
                 "reciprocal": ["controller.neighbour_model"], "gamma995": ["ppo.gamma"],
                 "hold50": ["ppo.noise_hold"], "hold500": ["ppo.noise_hold"],
-                "anneal": ["ppo.std_decay_updates"]}
+                "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"]}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name

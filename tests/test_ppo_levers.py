@@ -325,3 +325,21 @@ def test_annealed_std_config_errors_name_the_field():
         dataclasses.replace(BASE, std_decay_updates=0)
     with pytest.raises(InputError, match="final_log_std"):
         dataclasses.replace(BASE, final_log_std=float("nan"))
+
+
+def test_warm_up_spreads_the_phases_and_learns_nothing():
+    """With the staggered clocks c in [0, 5) of 5-step episodes (too short for either
+    agent to arrive), one 8-step warm-up rollout cuts every environment at 5 - c and
+    restarts it: by hand its clock is then (c + 8) mod 5, and the policy, the optimiser
+    and the update count are untouched."""
+    config = dataclasses.replace(BASE, warmup=True)
+    runner = ppo.init_runner(jax.random.PRNGKey(4), ENV_PARAMS, config, POLICY_CONFIG)
+    clocks = np.asarray(runner.env_state.t)
+    warmed = ppo.warm_up(runner, ENV_PARAMS, config, POLICY_CONFIG)
+    assert not np.asarray(warmed.env_state.reached).any()
+    np.testing.assert_array_equal(np.asarray(warmed.env_state.t), (clocks + 8) % 5)
+    assert int(warmed.update) == 0
+    for a, b in zip(jax.tree.leaves((runner.net_params, runner.opt_state)),
+                    jax.tree.leaves((warmed.net_params, warmed.opt_state)), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(np.asarray(runner.key), np.asarray(warmed.key))

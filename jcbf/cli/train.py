@@ -169,6 +169,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="anneal exploration: cap the log-std, falling linearly from "
                              f"the initial {base.policy.init_log_std:g} to --final-log-std "
                              "over this many updates, then held")
+    levers.add_argument("--warmup", action="store_true", default=None,
+                        help="PPO: first play one episode length under the initial policy "
+                             "and discard it, so training starts from every phase of the "
+                             "episodes, not only their starts")
     levers.add_argument("--final-log-std", type=float,
                         help=f"the annealed log-std's end (default {base.ppo.final_log_std})")
     add_qp_rows_arguments(parser)
@@ -247,6 +251,8 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
     if args.priorities:
         policy_config = dataclasses.replace(policy_config, priority_input=True)
         controller = dataclasses.replace(controller, draw_priorities=True)
+    if args.warmup:
+        ppo_kw["warmup"] = True
     if args.perception is not None:
         ppo_kw["perception"] = parse_perception(args.perception)
     if args.policy_outputs is not None:

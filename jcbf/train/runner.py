@@ -7,16 +7,21 @@ import jax
 from jcbf.config import TrainConfig
 from jcbf.model import env
 from jcbf.train.apg.update import init_apg_runner
+from jcbf.train.ppo.collect import warm_up
 from jcbf.train.ppo.state import init_runner
 from jcbf.train.sharding import env_mesh, shard_runner
 
 
 def build_runner(config: TrainConfig, env_params: env.EnvParams, mesh=None):
-    """The initial RunnerState of a config, sharded over the mesh's devices."""
+    """The initial RunnerState of a config, sharded over the mesh's devices (PPO's with
+    its phase warm-up when ``config.ppo.warmup``)."""
     if config.algo == "apg":  # the APG trainer has its own optimisers
         runner = init_apg_runner(jax.random.PRNGKey(config.seed), env_params, config.apg,
                                  config.policy)
     else:
         runner = init_runner(jax.random.PRNGKey(config.seed), env_params, config.ppo,
                              config.policy)
-    return shard_runner(runner, env_mesh() if mesh is None else mesh)
+    runner = shard_runner(runner, env_mesh() if mesh is None else mesh)
+    if config.algo == "ppo" and config.ppo.warmup:
+        runner = warm_up(runner, env_params, config.ppo, config.policy)
+    return runner

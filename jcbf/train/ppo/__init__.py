@@ -8,7 +8,7 @@
 * :mod:`~jcbf.train.ppo.update`: the one jitted update, compiled ahead of time.
 """
 
-from jcbf.train.ppo.collect import NoiseSampler, collect
+from jcbf.train.ppo.collect import NoiseSampler, collect, warm_up
 from jcbf.train.ppo.losses import (
     clipped_policy_loss,
     clipped_value_loss,
@@ -29,5 +29,5 @@ __all__ = [
     "NoiseSampler", "Transition", "cap_log_std", "clipped_policy_loss",
     "clipped_value_loss", "collect", "compile_update", "compiled_update", "gae_inputs",
     "init_runner", "log_std_cap", "make_optimizer", "normalize_advantages", "ppo_loss",
-    "update",
+    "update", "warm_up",
 ]

@@ -152,3 +152,18 @@ def collect(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     if sensing:
         runner = runner.replace(algo_state={**runner.algo_state, "history": history})
     return runner, transitions, episodes
+
+
+def warm_up(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig,
+            policy_config: PolicyConfig) -> RunnerState:
+    """``runner`` after ceil(max_steps / num_steps) rollouts of the current policy whose
+    transitions are discarded (PPOConfig.warmup): with the staggered clocks of
+    :func:`jcbf.train.ppo.state.init_runner` every environment has then been cut (or
+    finished) and restarted once, and is at a phase of its episode spread over the whole
+    episode, instead of every environment starting at its reset layout. Nothing is
+    learned: net_params, the optimiser and the update count are unchanged. One compiled
+    rollout, called in a host loop at initialisation only."""
+    chunk = jax.jit(lambda r, p: collect(r, p, ppo_config, policy_config)[0])
+    for _ in range(-(-int(env_params.max_steps) // ppo_config.num_steps)):
+        runner = chunk(runner, env_params)
+    return runner
