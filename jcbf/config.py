@@ -395,8 +395,9 @@ class PPOConfig:
     final_log_std: float = -2.5
     # Phase warm-up (issue 24): the staggered clocks spread the time-outs, but every
     # environment still starts from its reset layout, so update k trains only on the first
-    # 8 k steps of episodes (the gap of narrow_passage is not reached before update ~15,
-    # and the end of an episode not before update ~60). With warmup, a fresh run first
+    # T k steps of episodes (on narrow_passage, T = 8: the first agents reach the gap
+    # around update 10, the last arrive at steps 300-370, update ~40). With warmup, a
+    # fresh run first
     # plays ceil(max_steps / num_steps) rollouts under the initial policy and discards
     # them, so training starts from episodes spread over all their phases.
     warmup: bool = False
