@@ -61,7 +61,7 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
     """Run (or resume) training; returns (runner, list of metric rows)."""
     num_devices = check_devices(config)
     env_params = env.training_env_params(scenario, config.controller)
-    runner = build_runner(config, env_params)
+    runner = build_runner(config, env_params, warm=not resume)
     mngr = checkpoint.manager(run_dir, config.keep_checkpoints)
     start = 0
     if resume:
