@@ -204,7 +204,8 @@ def test_resume_with_lever_state_is_bit_identical(tmp_path):
         TrainConfig(), scenario=None, scenario_file="tiny.json", updates=4,
         checkpoint_every=2, eval_episodes=0, policy=POLICY_CONFIG,
         ppo=dataclasses.replace(BASE, value_norm=True, noise_hold=3, target_kl=0.05,
-                                lr_decay_updates=8, critic_max_grad_norm=1.0))
+                                lr_decay_updates=8, critic_max_grad_norm=1.0,
+                                warmup=True))
     straight, rows = train.train(config, SCENARIO, tmp_path / "straight", progress=False)
     # Four updates of running statistics: the debiasing weight is 1 - DECAY^4.
     assert float(straight.algo_state["return_weight"]) == pytest.approx(
