@@ -188,6 +188,9 @@ VARIANTS = {
     "warmup": ("phase warm-up: one episode length played and discarded before training, "
                "so updates see every phase of the episodes from the start",
                _ppo(warmup=True)),
+    "horizon120": ("curriculum: training episodes cut at 120 steps (the approach to the "
+                   "gap), bootstrapped; selection and tests play full episodes",
+                   lambda c: dataclasses.replace(c, train_max_steps=120)),
     "anneal": ("exploration annealed: log-std capped from -0.5 to -2.5 over the run",
                lambda c: _ppo(std_decay_updates=c.updates, final_log_std=-2.5)(c)),
     # Beyond the gains (issue 26): the policy may also steer its CLF target, and (APG,

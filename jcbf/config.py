@@ -512,6 +512,11 @@ class TrainConfig:
     # many held-out seeds (1000..), and the run records its best and last checkpoints.
     # 0: no selection.
     select_episodes: int = 0
+    # Curriculum (issue 24): training episodes are cut after this many steps (a
+    # truncation, bootstrapped by the critic), so the updates keep training on the first
+    # phase of the episodes; checkpoint selection and evaluation play the scenario's full
+    # episodes. None: the scenario's max_steps.
+    train_max_steps: int | None = None
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
     # The paper's reward plus a collision penalty: without it PPO learns aggressive
@@ -530,6 +535,8 @@ class TrainConfig:
             check_int(name, getattr(self, name), 1)
         check_int("eval_episodes", self.eval_episodes, 0)
         check_int("select_episodes", self.select_episodes, 0)
+        if self.train_max_steps is not None:
+            check_int("train_max_steps", self.train_max_steps, 1)
         check_single_cap(self.controller, self.policy)
         if self.ppo.perception and self.controller.qp_agent_rows is not None:
             raise InputError.for_field(

@@ -620,7 +620,8 @@ def test_stability_variants_change_only_their_levers():
                 "target2": ["policy.outputs", "policy.target_max"],
                 "reciprocal": ["controller.neighbour_model"], "gamma995": ["ppo.gamma"],
                 "hold50": ["ppo.noise_hold"], "hold500": ["ppo.noise_hold"],
-                "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"]}
+                "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"],
+                "horizon120": []}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
@@ -637,6 +638,7 @@ def test_stability_variants_change_only_their_levers():
     combined = stability.variant("unfinished+hold10")[1](base)
     assert changed(combined) == ["controller.unfinished_cost", "ppo.noise_hold"]
     assert stability.variant("guard")[1](base).ppo.lr_decay_updates == base.updates
+    assert stability.variant("horizon120")[1](base).train_max_steps == 120
     annealed = stability.variant("anneal")[1](base).ppo
     assert (annealed.std_decay_updates, annealed.final_log_std) == (base.updates, -2.5)
 

@@ -344,3 +344,22 @@ def test_warm_up_spreads_the_phases_and_learns_nothing():
                     jax.tree.leaves((warmed.net_params, warmed.opt_state)), strict=True):
         np.testing.assert_array_equal(a, b)
     assert not np.array_equal(np.asarray(runner.key), np.asarray(warmed.key))
+
+
+def test_train_max_steps_cuts_training_episodes_only(tmp_path):
+    """The curriculum: the updates play 3-step episodes of the 5-step scenario (clocks
+    start in [0, 3) and never reach 3), and the run's final evaluation still plays the
+    scenario's full 5 steps."""
+    config = dataclasses.replace(
+        TrainConfig(), scenario=None, scenario_file="tiny.json", updates=2,
+        checkpoint_every=2, eval_episodes=1, policy=POLICY_CONFIG, ppo=BASE,
+        train_max_steps=3)
+    runner, _ = train.train(config, SCENARIO, tmp_path / "cut", progress=False)
+    assert np.all(np.asarray(runner.env_state.t) < 3)
+    # The evaluation's episode (no agent arrives in 5 steps) ran the full 5 steps.
+    with np.load(tmp_path / "cut" / "eval" / "episode_000.npz") as played:
+        assert played["controls"].shape[0] == SCENARIO.max_steps
+        assert not played["reached"].any()
+    from jcbf.common.errors import InputError
+    with pytest.raises(InputError, match="train_max_steps"):
+        dataclasses.replace(config, train_max_steps=0)

@@ -169,6 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="anneal exploration: cap the log-std, falling linearly from "
                              f"the initial {base.policy.init_log_std:g} to --final-log-std "
                              "over this many updates, then held")
+    levers.add_argument("--train-max-steps", type=int,
+                        help="curriculum: cut training episodes after this many steps "
+                             "(bootstrapped); selection and evaluation play full episodes")
     levers.add_argument("--warmup", action="store_true", default=None,
                         help="PPO: first play one episode length under the initial policy "
                              "and discard it, so training starts from every phase of the "
@@ -204,6 +207,7 @@ _FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
     "--target-kl": ("target_kl", "ppo"), "--lr-decay-updates": ("lr_decay_updates", "ppo"),
     "--noise-hold": ("noise_hold", "ppo"),
     "--std-decay-updates": ("std_decay_updates", "ppo"),
+    "--train-max-steps": ("train_max_steps", None),
     "--final-log-std": ("final_log_std", "ppo"),
 }
 # Flags that set a ControllerConfig field of the same name.

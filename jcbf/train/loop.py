@@ -20,6 +20,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 from tqdm import tqdm
 
 from jcbf.common.errors import InputError
@@ -61,7 +62,12 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
     """Run (or resume) training; returns (runner, list of metric rows)."""
     num_devices = check_devices(config)
     env_params = env.training_env_params(scenario, config.controller)
-    runner = build_runner(config, env_params, warm=not resume)
+    # What the updates play: the scenario's episodes, or their first train_max_steps
+    # steps (a leaf of the params, so the same compiled update); selection and the final
+    # evaluation play env_params' full episodes.
+    train_params = (env_params if config.train_max_steps is None else env_params.replace(
+        max_steps=jnp.asarray(config.train_max_steps, env_params.max_steps.dtype)))
+    runner = build_runner(config, train_params, warm=not resume)
     mngr = checkpoint.manager(run_dir, config.keep_checkpoints)
     start = 0
     if resume:
@@ -71,10 +77,11 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
                          "or choose a new run_dir")
 
     if config.algo == "apg":
-        update_fn, compile_s = compile_apg_update(runner, env_params, config.apg,
+        update_fn, compile_s = compile_apg_update(runner, train_params, config.apg,
                                                   config.policy)
     else:
-        update_fn, compile_s = compile_update(runner, env_params, config.ppo, config.policy)
+        update_fn, compile_s = compile_update(runner, train_params, config.ppo,
+                                              config.policy)
     steps_per_update = config.env_steps_per_update
     # With several processes (jax.distributed) only the first writes logs and figures;
     # orbax coordinates the checkpoint writes itself.
@@ -90,7 +97,7 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
     try:
         for u in range(start, config.updates):
             t0 = time.perf_counter()
-            runner, metrics = update_fn(runner, env_params)
+            runner, metrics = update_fn(runner, train_params)
             metrics = jax.device_get(metrics)
             seconds = time.perf_counter() - t0
             row = {"update": u + 1, "env_steps": (u + 1) * steps_per_update,
