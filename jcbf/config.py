@@ -397,9 +397,8 @@ class PPOConfig:
     # environment still starts from its reset layout, so update k trains only on the first
     # T k steps of episodes (on narrow_passage, T = 8: the first agents reach the gap
     # around update 10, the last arrive at steps 300-370, update ~40). With warmup, a
-    # fresh run first
-    # plays ceil(max_steps / num_steps) rollouts under the initial policy and discards
-    # them, so training starts from episodes spread over all their phases.
+    # fresh run first plays ceil(max_steps / num_steps) rollouts under the initial policy
+    # and discards them, so training starts from episodes spread over all their phases.
     warmup: bool = False
     # Train under the sensing you deploy with (issue 27): perception levels
     # (PerceptionConfig), environment e of the batch sensing at level e % len(perception)
