@@ -400,6 +400,12 @@ class PPOConfig:
     # fresh run first plays ceil(max_steps / num_steps) rollouts under the initial policy
     # and discards them, so training starts from episodes spread over all their phases.
     warmup: bool = False
+    # Lock-step phases (issue 24): every environment's clock starts at 0, so all time out
+    # (or are cut at TrainConfig.train_max_steps) together and update k trains on phase
+    # ~T k of every episode. The default staggers the clocks (init_runner), which spreads
+    # the time-outs; the base's update-15 peak came from the lock-step order of its first
+    # episode, and with train_max_steps this repeats that order every cut.
+    sync_clocks: bool = False
     # Train under the sensing you deploy with (issue 27): perception levels
     # (PerceptionConfig), environment e of the batch sensing at level e % len(perception)
     # every update, so one batch can mix levels. () = perfect sensing (the paper's).
@@ -417,7 +423,7 @@ class PPOConfig:
                                                      for level in levels):
             raise InputError.for_field("perception", f"must be a tuple of PerceptionConfig "
                                        f"levels, got {self.perception!r}")
-        for name in ("clip_value", "value_norm", "warmup"):
+        for name in ("clip_value", "value_norm", "warmup", "sync_clocks"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError.for_field(name, f"must be a bool, got {getattr(self, name)!r}")
         for name in ("critic_max_grad_norm", "critic_learning_rate", "target_kl"):

@@ -346,6 +346,26 @@ def test_warm_up_spreads_the_phases_and_learns_nothing():
     assert not np.array_equal(np.asarray(runner.key), np.asarray(warmed.key))
 
 
+def test_sync_clocks_start_every_episode_together():
+    """Lock-step clocks: every environment starts at 0 with the same layouts and policy as
+    the staggered runner (the same key stream), and 8 steps of 5-step episodes leave every
+    clock at 8 mod 5 = 3 by hand."""
+    synced = dataclasses.replace(BASE, sync_clocks=True, warmup=True)
+    runner = ppo.init_runner(jax.random.PRNGKey(4), ENV_PARAMS, synced, POLICY_CONFIG)
+    staggered = ppo.init_runner(jax.random.PRNGKey(4), ENV_PARAMS, BASE, POLICY_CONFIG)
+    assert not np.asarray(runner.env_state.t).any()
+    assert np.asarray(staggered.env_state.t).any()
+    for a, b in zip(jax.tree.leaves((runner.net_params, runner.env_state.positions)),
+                    jax.tree.leaves((staggered.net_params, staggered.env_state.positions)),
+                    strict=True):
+        np.testing.assert_array_equal(a, b)
+    warmed = ppo.warm_up(runner, ENV_PARAMS, synced, POLICY_CONFIG)
+    np.testing.assert_array_equal(np.asarray(warmed.env_state.t), 3)
+    from jcbf.common.errors import InputError
+    with pytest.raises(InputError, match="sync_clocks"):
+        dataclasses.replace(BASE, sync_clocks=1)
+
+
 def test_train_max_steps_cuts_training_episodes_only(tmp_path):
     """The curriculum: the updates play 3-step episodes of the 5-step scenario (clocks
     start in [0, 3) and never reach 3), and the run's final evaluation still plays the

@@ -176,6 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="PPO: first play one episode length under the initial policy "
                              "and discard it, so training starts from every phase of the "
                              "episodes, not only their starts")
+    levers.add_argument("--sync-clocks", action="store_true", default=None,
+                        help="PPO: every environment's clock starts at 0 (lock-step "
+                             "episodes and cuts) instead of staggered")
     levers.add_argument("--final-log-std", type=float,
                         help=f"the annealed log-std's end (default {base.ppo.final_log_std})")
     add_qp_rows_arguments(parser)
@@ -257,6 +260,8 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
         controller = dataclasses.replace(controller, draw_priorities=True)
     if args.warmup:
         ppo_kw["warmup"] = True
+    if args.sync_clocks:
+        ppo_kw["sync_clocks"] = True
     if args.perception is not None:
         ppo_kw["perception"] = parse_perception(args.perception)
     if args.policy_outputs is not None:

@@ -102,6 +102,7 @@ def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig
     would time out together, and with T much shorter than an episode every update would see
     the same phase of every episode (only starts for many updates, then only time-outs).
     The cut is a truncation, bootstrapped like any other, and the policy has no clock input.
+    With ``ppo_config.sync_clocks`` every clock starts at 0 instead (lock-step episodes).
     """
     key_net, key_env, key_clock, key_run = jax.random.split(key, 4)
     # Its own stream (not a fifth split), so that runs without the options start as before.
@@ -113,7 +114,8 @@ def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig
     env_state = jax.vmap(env.reset, in_axes=(0, None))(env_keys, env_params)
     clocks = jax.random.randint(key_clock, (ppo_config.num_envs,), 0, env_params.max_steps,
                                 dtype=env_state.t.dtype)
-    env_state = env_state.replace(t=clocks)
+    if not ppo_config.sync_clocks:  # the draw is made either way: the same key stream
+        env_state = env_state.replace(t=clocks)
     return RunnerState(net_params=net_params, opt_state=opt_state, env_state=env_state,
                        stats=zero_stats(ppo_config.num_envs, env_params.num_agents,
                                         whole=False),
