@@ -170,6 +170,9 @@ VARIANTS = {
               _controller(completion_bonus=100.0)),
     "unfinished": ("cost 0.5 per agent-step away from the goal",
                    _controller(unfinished_cost=0.5)),
+    "penalty50": ("collision penalty 50 per overlapping agent-step, not 5 (100 steps of "
+                  "the unfinished cost: waiting is cheaper than pushing)",
+                  _controller(collision_penalty=50.0)),
     "critic": ("running return normalisation, no value clip, the critic's own clip",
                _ppo(value_norm=True, clip_value=False, critic_max_grad_norm=0.5)),
     "hold10": ("exploration noise held for 10 steps (0.5 s)", _ppo(noise_hold=10)),

@@ -621,7 +621,8 @@ def test_stability_variants_change_only_their_levers():
                 "reciprocal": ["controller.neighbour_model"], "gamma995": ["ppo.gamma"],
                 "hold50": ["ppo.noise_hold"], "hold500": ["ppo.noise_hold"],
                 "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"],
-                "horizon120": [], "sync120": ["ppo.sync_clocks"]}
+                "horizon120": [], "sync120": ["ppo.sync_clocks"],
+                "penalty50": ["controller.collision_penalty"]}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
