@@ -355,6 +355,8 @@ def test_sync_clocks_start_every_episode_together():
     staggered = ppo.init_runner(jax.random.PRNGKey(4), ENV_PARAMS, BASE, POLICY_CONFIG)
     assert not np.asarray(runner.env_state.t).any()
     assert np.asarray(staggered.env_state.t).any()
+    # Their first episodes start at step 0, so the logs count them (staggered ones not).
+    assert np.asarray(runner.stats.whole).all() and not np.asarray(staggered.stats.whole).any()
     for a, b in zip(jax.tree.leaves((runner.net_params, runner.env_state.positions)),
                     jax.tree.leaves((staggered.net_params, staggered.env_state.positions)),
                     strict=True):

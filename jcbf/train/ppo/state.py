@@ -117,8 +117,9 @@ def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig
     if not ppo_config.sync_clocks:  # the draw is made either way: the same key stream
         env_state = env_state.replace(t=clocks)
     return RunnerState(net_params=net_params, opt_state=opt_state, env_state=env_state,
+                       # A lock-step first episode starts at step 0: whole, logged.
                        stats=zero_stats(ppo_config.num_envs, env_params.num_agents,
-                                        whole=False),
+                                        whole=ppo_config.sync_clocks),
                        key=key_run, update=jnp.zeros((), jnp.int32),
                        algo_state=init_algo_state(key_noise, env_state, ppo_config,
                                                   policy_config))
