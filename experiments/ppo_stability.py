@@ -370,7 +370,8 @@ def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
     training seed."""
     cols = min(len(per_variant), 5)
     rows = -(-len(per_variant) // cols)
-    fig = new_figure((3.0 * cols, 2.6 * rows))
+    # At least 5 in wide, so that one panel still has room for the title.
+    fig = new_figure((max(3.0 * cols, 5.0), 2.6 * rows + 0.4))
     axes = np.atleast_1d(fig.subplots(rows, cols, sharey=True, squeeze=False)).ravel()
     for ax in axes[len(per_variant):]:
         ax.set_visible(False)
@@ -386,7 +387,7 @@ def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
     for ax in axes[::cols]:
         ax.set_ylabel("episode success\n(search seeds)", fontsize=8)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"{title}: one panel per variant, one line per training seed", fontsize=9)
+    fig.suptitle(f"{title}\none panel per variant, one line per training seed", fontsize=9)
     save_png(fig, path)
 
 
