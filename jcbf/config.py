@@ -403,8 +403,9 @@ class PPOConfig:
     # Lock-step phases (issue 24): every environment's clock starts at 0, so all time out
     # (or are cut at TrainConfig.train_max_steps) together and update k trains on phase
     # ~T k of every episode. The default staggers the clocks (init_runner), which spreads
-    # the time-outs; the base's update-15 peak came from the lock-step order of its first
-    # episode, and with train_max_steps this repeats that order every cut.
+    # the time-outs. With train_max_steps this repeats the phase order of the base's first
+    # episode every cut, to test whether that order made its update-15 peak (measured: it
+    # does not bring the peak back; docs/stability, "Lock-step phases").
     sync_clocks: bool = False
     # Train under the sensing you deploy with (issue 27): perception levels
     # (PerceptionConfig), environment e of the batch sensing at level e % len(perception)
