@@ -195,8 +195,8 @@ VARIANTS = {
                    "gap), bootstrapped; selection and tests play full episodes",
                    lambda c: dataclasses.replace(c, train_max_steps=120)),
     "sync120": ("lock-step curriculum: every clock starts at 0 and training episodes are "
-                "all cut at 120 steps together, so the base's first 15 updates (the "
-                "approach, phase by phase) repeat every 15 updates",
+                "all cut at 120 steps together, so the approach to the gap is trained "
+                "phase by phase, in order, every 15 updates",
                 lambda c: _ppo(sync_clocks=True)(dataclasses.replace(c, train_max_steps=120))),
     "anneal": ("exploration annealed: log-std capped from -0.5 to -2.5 over the run",
                lambda c: _ppo(std_decay_updates=c.updates, final_log_std=-2.5)(c)),

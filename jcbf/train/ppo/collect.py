@@ -161,8 +161,10 @@ def warm_up(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfi
     :func:`jcbf.train.ppo.state.init_runner` every environment has then been cut (or
     finished) and restarted once, and is at a phase of its episode spread over the whole
     episode, instead of every environment starting at its reset layout. Nothing is
-    learned: net_params, the optimiser and the update count are unchanged. One compiled
-    rollout, called in a host loop at initialisation only."""
+    learned: net_params, the optimiser and the update count are unchanged. With
+    ``ppo_config.sync_clocks`` there is nothing to spread: the environments stay in
+    lock-step, all at the same phase. One compiled rollout, called in a host loop at
+    initialisation only."""
     chunk = jax.jit(lambda r, p: collect(r, p, ppo_config, policy_config)[0])
     for _ in range(-(-int(env_params.max_steps) // ppo_config.num_steps)):
         runner = chunk(runner, env_params)
