@@ -6,6 +6,7 @@ it, and which training levers keep it.
     python experiments/ppo_stability.py ablation [--variants base,gamma999,...]
         [--scenarios narrow_passage] [--train-seeds 0,1,2] [--updates 80]
         [--curve-every 5] [--seeds 20] [--out results/stability] [--quick]
+        [--init-from-variant base --init-updates 20]
 
 ``check`` (the decisive check): one run of jcbf.train's defaults, checkpointed every
 ``--curve-every`` updates; every checkpoint plays the *search* seeds (1000..) with the
@@ -18,7 +19,9 @@ success, the objective itself prefers what training converges to.
 seed; learning curves on the search seeds every ``--curve-every`` updates, the
 ``best``-on-search checkpoint (episode success, then fewer deep collisions) and the last
 one, both played on the *test* seeds (0..) only for the final table, with a stability
-column (last minus best success on the search seeds).
+column (last minus best success on the search seeds). With ``--init-from-variant V``
+every row is fine-tuned (``TrainConfig.init_from``) from the best-on-search checkpoint of
+V's run of the same training seed: the two stages' minutes add up.
 
 Writes in OUT: check.json / check.md, or ablation.json / ablation.md and
 <scenario>_curves.png; the reported runs' metrics.csv are copied beside them.
@@ -271,21 +274,37 @@ def run_ablation(args, quick: bool) -> int:
     max_steps = QUICK["max_steps"] if quick else None
     search, test = split_seeds(num_seeds)
     out = Path(args.out)
+    source = args.init_from_variant
+    if source is not None:
+        variant(source)
+    source_updates = updates if quick or args.init_updates is None else args.init_updates
     results: dict[str, Any] = {"search_seeds": search, "test_seeds": test,
                                "train_seeds": train_seeds, "updates": updates,
-                               "curve_every": curve_every, "scenarios": {}}
+                               "curve_every": curve_every, "init_from_variant": source,
+                               "init_updates": source_updates if source else None,
+                               "scenarios": {}}
     lines = []
     for given in scenarios:
         scenario = (get_scenario(path=given) if given.endswith(".json")
                     else get_scenario(given))
         scenario_name = Path(given).stem if given.endswith(".json") else given
         rows, per_variant = [], {}
-        for name in names:
-            describe, change = variant(name)
+        for given_name in names:
+            describe, change = variant(given_name)
+            name = given_name if source is None else f"{given_name}@{source}"
+            if source is not None:
+                describe += f" (fine-tuned from the best checkpoint of {source})"
             seeds_out = []
             for seed in train_seeds:
                 config = change(base_config(given, seed, updates, curve_every,
                                             QUICK["ppo"] if quick else None))
+                init = None
+                if source is not None:
+                    init = _source_run(source, given, scenario, scenario_name, seed,
+                                       source_updates, curve_every, quick, out, search,
+                                       test, max_steps)
+                    config = dataclasses.replace(config, init_from=init["run"],
+                                                 init_step=init["update"])
                 run_dir = out / "runs" / scenario_name / name / f"seed{seed}"
                 policy = train_or_load(config, scenario, run_dir)
                 curve, best, tested = _evaluate_run(policy, scenario, search, test,
@@ -295,7 +314,7 @@ def run_ablation(args, quick: bool) -> int:
                                   "curve": curve, "best_on_search": best,
                                   "stability": stability(curve), "test": tested,
                                   "minutes": curve[-1]["minutes"],
-                                  "env_steps": curve[-1]["env_steps"]})
+                                  "env_steps": curve[-1]["env_steps"], "init": init})
                 metrics_copy = out / "metrics" / scenario_name / name / f"seed{seed}.csv"
                 metrics_copy.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(run_dir / METRICS_FILE, metrics_copy)
@@ -311,6 +330,27 @@ def run_ablation(args, quick: bool) -> int:
     write_text(out / "ablation.md", "\n".join(lines) + "\n")
     print(f"wrote {out / 'ablation.json'} and {out / 'ablation.md'}")
     return 0
+
+
+def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int,
+                updates: int, curve_every: int, quick: bool, out: Path, search, test,
+                max_steps) -> dict[str, Any]:
+    """The run of variant `source` (trained if missing, in the same folders as its own
+    row) whose best checkpoint on the *search* seeds a fine-tuned row starts from:
+    {"run", "update", "minutes" and "env_steps" (up to that update), "run_minutes" and
+    "run_env_steps" (the whole run, all of which choosing the best took),
+    "search_episode_success"}."""
+    _, change = variant(source)
+    config = change(base_config(given, seed, updates, curve_every,
+                                QUICK["ppo"] if quick else None))
+    run_dir = out / "runs" / scenario_name / source / f"seed{seed}"
+    policy = train_or_load(config, scenario, run_dir)
+    curve, best, _ = _evaluate_run(policy, scenario, search, test, max_steps)
+    upto = next(p for p in curve if p["update"] == best["update"])
+    return {"run": str(run_dir), "update": int(best["update"]),
+            "minutes": upto["minutes"], "env_steps": upto["env_steps"],
+            "run_minutes": curve[-1]["minutes"], "run_env_steps": curve[-1]["env_steps"],
+            "search_episode_success": best["episode_success"]}
 
 
 EVAL_CACHE = "stability_eval.json"
@@ -345,7 +385,8 @@ TABLE_HEADER = ["variant", "best: episode success", "best: deep coll.", "last: e
 _LEGEND = ("Test seeds 0..S-1, mean action, mean +- std over the training seeds. *best*: "
            "the checkpoint with the highest episode success on the search seeds (then "
            "fewer deep collisions); *last*: the final checkpoint. Stability: last minus "
-           "best episode success on the search seeds. Minutes: the updates only.")
+           "best episode success on the search seeds. Minutes: the updates only (a fine-tuned "
+           "row ROW@V: its own plus the whole of V's run, which choosing V's best took).")
 
 
 def _mean_std(values) -> str:
@@ -362,7 +403,8 @@ def _table_row(name: str, seeds_out: list[dict[str, Any]]) -> list[str]:
             _mean_std(pick("last", "deep_collisions")), _mean_std(pick("last", "spl")),
             _mean_std(pick("last", "pct_speed")),
             _mean_std([s["stability"]["last_minus_best"] for s in seeds_out]),
-            _mean_std([s["minutes"] for s in seeds_out])]
+            _mean_std([s["minutes"] + (s["init"]["run_minutes"] if s.get("init") else 0.0)
+                       for s in seeds_out])]
 
 
 def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
@@ -406,11 +448,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--curve-every", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=20,
                         help="search seeds 1000.. (and test seeds 0..) per evaluation")
+    parser.add_argument("--init-from-variant", metavar="V",
+                        help="ablation: fine-tune every row from the best checkpoint (on "
+                             "the search seeds) of variant V's run of the same seed, "
+                             "trained first when missing; rows are named ROW@V")
+    parser.add_argument("--init-updates", type=int,
+                        help="updates of --init-from-variant's runs (default --updates)")
     parser.add_argument("--out", default="results/stability")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
-    for name in ("updates", "curve_every", "seeds"):
-        if getattr(args, name) < 1:
+    for name in ("updates", "curve_every", "seeds", "init_updates"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError.for_field(name.replace("_", "-"), "must be >= 1")
     if args.what == "ablation":
         return run_ablation(args, args.quick)

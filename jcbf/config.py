@@ -503,6 +503,10 @@ class APGConfig:
             _check_number(name, getattr(self, name), 0.0, inclusive=False)
 
 
+# The named checkpoints TrainConfig.init_step accepts besides a step number.
+INIT_STEPS = ("best", "last")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """A whole training run. Defaults: poc on this 2-core CPU in a few minutes."""
@@ -532,10 +536,23 @@ class TrainConfig:
     # "ppo" (the default) or "apg" (ALGOS); apg: its settings (unused by PPO).
     algo: str = "ppo"
     apg: APGConfig = dataclasses.field(default_factory=APGConfig)
+    # Fine-tuning (issue 24): start from the network (actor and critic) of another run's
+    # checkpoint instead of a fresh one; the optimisers, the environments and the RNG
+    # stream start fresh from `seed`. init_from: that run's folder (None: a fresh
+    # network); init_step: its checkpoint, "best" (its best on the selection seeds),
+    # "last" (its newest) or a step number. The two runs' PolicyConfig must be equal.
+    init_from: str | None = None
+    init_step: int | str = "best"
 
     def __post_init__(self):
         if self.algo not in ALGOS:
             raise InputError.for_field("algo", f"must be one of {ALGOS}, got {self.algo!r}")
+        if self.init_from is not None and not (isinstance(self.init_from, str)
+                                               and self.init_from):
+            raise InputError.for_field("init_from", "must be a run folder or None, got "
+                                       f"{self.init_from!r}")
+        if self.init_step not in INIT_STEPS:
+            check_int("init_step", self.init_step, 1)
         check_seed("seed", self.seed)
         for name in ("updates", "checkpoint_every", "keep_checkpoints"):
             check_int(name, getattr(self, name), 1)

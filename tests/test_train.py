@@ -50,6 +50,7 @@ def _rows(run_dir: Path):
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("straight")
+    runs.write_run_files(run_dir, CONFIG, SCENARIO)  # as the CLI does: a whole run folder
     runner, _ = train.train(CONFIG, SCENARIO, run_dir, progress=False)
     return run_dir, runner
 
@@ -117,6 +118,47 @@ def test_training_refuses_a_folder_with_checkpoints_unless_resuming(uninterrupte
 
     with pytest.raises(InputError, match="already holds checkpoints.*resume=True"):
         train.train(CONFIG, SCENARIO, uninterrupted[0], progress=False)
+
+
+def test_fine_tuning_starts_from_the_named_checkpoint_and_nothing_else(uninterrupted):
+    run_dir, _ = uninterrupted
+    params = ppo_env_params()
+    tuned = train.build_runner(dataclasses.replace(
+        CONFIG, init_from=str(run_dir), init_step=2, seed=7), params)
+    fresh = train.build_runner(dataclasses.replace(CONFIG, seed=7), params)
+    # The network is checkpoint 2 as the evaluation loader reads it ...
+    source, _, step = runs.load_policy(run_dir, 2)
+    assert step == 2
+    for a, b in zip(_leaves(tuned.net_params), _leaves(source), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, b) for a, b in
+               zip(_leaves(source), _leaves(fresh.net_params), strict=True))
+    # ... and everything else (optimiser, environments, key, counter) a fresh run's.
+    rest = tuned.replace(net_params=fresh.net_params)
+    for a, b in zip(_leaves(rest), _leaves(fresh), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_fine_tuning_resolves_and_checks_its_source(uninterrupted, tmp_path):
+    from jcbf.common.errors import InputError
+    from jcbf.train.runner import resolve_init_step
+
+    run_dir, _ = uninterrupted
+    named = lambda step: dataclasses.replace(CONFIG, init_from=str(run_dir), init_step=step)
+    assert resolve_init_step(named("last")).init_step == 4
+    assert resolve_init_step(CONFIG) is CONFIG
+    with pytest.raises(InputError, match="^init_step 3: no such checkpoint"):
+        resolve_init_step(named(3))
+    with pytest.raises(InputError, match="^init_step best: .* has no selection.json"):
+        resolve_init_step(named("best"))
+    other = dataclasses.replace(named(4), policy=PolicyConfig(hidden=32))
+    with pytest.raises(InputError, match="^init_from .*differs in hidden"):
+        train.build_runner(other, ppo_env_params())
+    with pytest.raises(InputError, match="^init_from .* is not a run folder"):
+        resolve_init_step(dataclasses.replace(named(4), init_from=str(tmp_path)))
+    for bad in (0, "newest", True):
+        with pytest.raises(InputError, match="^init_step"):
+            dataclasses.replace(CONFIG, init_step=bad)
 
 
 # ---------------------------------------------------------------------------------------
@@ -207,6 +249,9 @@ def test_train_then_evaluate_cli(scenario_file, tmp_path, capsys):
     (["--learning-rate", "nan"], "--learning-rate"),
     (["--collision-penalty", "-1"], "--collision-penalty"),
     (["--resume"], "nothing to resume"),
+    (["--init-step", "best"], "--init-step names --init-from's checkpoint"),
+    (["--init-from", "/nonexistent/run"], "--init-from '/nonexistent/run' is not a run"),
+    (["--init-from", "/nonexistent/run", "--init-step", "newest"], "--init-step"),
 ])
 def test_train_cli_rejects_bad_input(argv, message, tmp_path, capsys):
     base = ["--out", str(tmp_path / "run"), "--no-progress"]

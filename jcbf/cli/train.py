@@ -17,11 +17,14 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--value-clip on|off] [--value-norm on|off] [--critic-max-grad-norm G] \
         [--critic-learning-rate LR] [--target-kl KL] [--lr-decay-updates U] \
         [--noise-hold K] [--state-std] [--priorities] \
+        [--init-from RUN [--init-step best|last|N]] \
         [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
 writes the run folder of :mod:`jcbf.runs`. ``--resume`` continues from the
 newest readable checkpoint with the saved config and RNG stream; only ``--updates`` (to
-extend a run) and ``--no-progress`` may differ on resume.
+extend a run) and ``--no-progress`` may differ on resume. ``--init-from`` fine-tunes:
+the new run starts from another run's network (its best checkpoint unless
+``--init-step`` says otherwise), with fresh optimisers, environments and RNG stream.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -43,6 +47,7 @@ from jcbf.cli.common import (
     controller_overrides_from_args,
     default_cap,
     parse_perception,
+    parse_step,
     scenario_name_from_args,
 )
 from jcbf.common.errors import InputError
@@ -64,6 +69,7 @@ from jcbf.runs import config_differences
 from jcbf.scenarios import get_scenario
 from jcbf.scenarios.named import SCENARIO_NAMES_HELP
 from jcbf.train.loop import check_devices, train
+from jcbf.train.runner import resolve_init_step
 
 # Library fields whose flag is not simply --field-name.
 FLAGS = {"bootstrap_truncation": "--truncation", "clip_value": "--value-clip",
@@ -188,6 +194,13 @@ def build_parser() -> argparse.ArgumentParser:
                              "--num-envs and --learning-rate then set APG's")
     parser.add_argument("--horizon", type=int,
                         help=f"APG window H in steps (default {base.apg.horizon})")
+    parser.add_argument("--init-from", metavar="RUN",
+                        help="fine-tune: start from the network of this run folder's "
+                             "checkpoint --init-step (same policy flags; fresh optimisers "
+                             "and environments)")
+    parser.add_argument("--init-step", metavar="best|last|N",
+                        help="--init-from's checkpoint (default best: its best on the "
+                             "selection seeds; the number is saved in config.json)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its latest checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -277,6 +290,14 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
             raise InputError("--target-max bounds the learned CLF-target offset; use it "
                              "with --policy-outputs gains,target")
         policy_config = dataclasses.replace(policy_config, target_max=args.target_max)
+    if args.init_from is not None:
+        top["init_from"] = args.init_from
+    if args.init_step is not None:
+        if args.init_from is None and base.init_from is None:
+            raise InputError("--init-step names --init-from's checkpoint; use it with "
+                             "--init-from RUN")
+        step = parse_step(args.init_step, "--init-step")
+        top["init_step"] = "last" if step is None else step
     # The configs validate their fields; cli_main names the flag of a field at fault.
     algo = base.algo if args.algo is None else args.algo
     apg_kw = {}
@@ -328,6 +349,10 @@ def main(argv: list[str] | None = None) -> int:
             config = dataclasses.replace(
                 config, controller=default_cap(config.controller, scenario, args))
         check_devices(config)
+        if config.init_from is not None:
+            config = resolve_init_step(config)  # "best" -> its number, in config.json
+            print(f"network from '{config.init_from}', checkpoint {config.init_step}",
+                  file=sys.stderr)
         check_writable(run_dir / run_folder.CONFIG_FILE, "run folder")
         if run_folder.has_checkpoints(run_dir):  # refuse before overwriting that run's config
             raise InputError(f"'{run_dir}' already holds checkpoints; pass --resume to "
