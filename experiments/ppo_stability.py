@@ -213,6 +213,10 @@ VARIANTS = {
                 lambda c: _add_output(c, "target", target_max=2.0)),
     "apg": ("APG (--algo apg) in place of PPO, its defaults (256 envs x H = 32)",
             lambda c: dataclasses.replace(c, algo="apg")),
+    "apg_lr1e4": ("APG (--algo apg) with the actor's learning rate 1e-4, not 1e-3 (a "
+                  "fine-tune's smaller steps)",
+                  lambda c: dataclasses.replace(c, algo="apg", apg=dataclasses.replace(
+                      c.apg, learning_rate=1e-4))),
     "reciprocal": ("reciprocal agent rows (each agent takes 1/2, no prediction)",
                    _controller(neighbour_model="reciprocal")),
     "share": ("learned pairwise shares s_ij + s_ji <= 1 in the reciprocal rows "
@@ -276,7 +280,10 @@ def run_ablation(args, quick: bool) -> int:
     out = Path(args.out)
     source = args.init_from_variant
     if source is not None:
-        variant(source)
+        try:
+            variant(source)
+        except InputError as err:
+            raise err.renamed("init_from_variant") from None
     source_updates = updates if quick or args.init_updates is None else args.init_updates
     results: dict[str, Any] = {"search_seeds": search, "test_seeds": test,
                                "train_seeds": train_seeds, "updates": updates,

@@ -622,11 +622,14 @@ def test_stability_variants_change_only_their_levers():
                 "hold50": ["ppo.noise_hold"], "hold500": ["ppo.noise_hold"],
                 "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"],
                 "horizon120": [], "sync120": ["ppo.sync_clocks"],
-                "penalty50": ["controller.collision_penalty"]}
+                "penalty50": ["controller.collision_penalty"], "apg_lr1e4": []}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
     assert stability.variant("apg")[1](base).algo == "apg"
+    slow = stability.variant("apg_lr1e4")[1](base)
+    assert (slow.algo, slow.apg.learning_rate) == ("apg", 1e-4)
+    assert dataclasses.replace(slow.apg, learning_rate=base.apg.learning_rate) == base.apg
     # The shares need APG and reciprocal rows: alone on PPO they are refused, joined
     # after them they add their output.
     with pytest.raises(InputError, match="apg"):
@@ -647,6 +650,8 @@ def test_stability_variants_change_only_their_levers():
 @pytest.mark.parametrize("script, argv, message", [
     ("ppo_stability", ["ablation", "--variants", "base+nope"], "--variants unknown variant"),
     ("ppo_stability", ["check", "--curve-every", "0"], "--curve-every"),
+    ("ppo_stability", ["ablation", "--init-from-variant", "nope"], "--init-from-variant"),
+    ("ppo_stability", ["ablation", "--init-updates", "0"], "--init-updates"),
     ("basins", ["--points", "1"], "--points"),
     ("basins", ["--scenarios", "nope"], "unknown scenario"),
     ("orca_baseline", ["--sizes", "8,16", "--scale-seeds", "1"], "--scale-seeds"),
