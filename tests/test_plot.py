@@ -4,6 +4,8 @@ reports bad input."""
 from __future__ import annotations
 
 import ast
+import contextlib
+import io
 import json
 import os
 import subprocess
@@ -75,7 +77,16 @@ def assert_png(path: Path, min_px: int = 300):
     assert [p.name for p in path.parent.iterdir() if p.name.startswith(".")] == []
 
 
-def run_cli(*args: str) -> subprocess.CompletedProcess:
+def run_cli(*args: str, real: bool = False) -> subprocess.CompletedProcess:
+    """``python -m jcbf.plot ARGS``: in this process (an escaping exception fails the
+    test, as a traceback would), or with `real` in a new interpreter, whose exit status
+    and stderr are the user's."""
+    if not real:
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(list(args))
+        return subprocess.CompletedProcess(["jcbf.plot", *args], code, out.getvalue(),
+                                           err.getvalue())
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     return subprocess.run(
         [sys.executable, "-m", "jcbf.plot", *args],
@@ -201,14 +212,15 @@ def test_main_in_process_input_errors(tmp_path, capsys):
 def test_cli_rollout_ok(tmp_path):
     rollout = save_rollout(tmp_path / "r.npz", make_record())
     out = tmp_path / "figs" / "r.png"
-    proc = run_cli(str(rollout), "--out", str(out), "--title", "cli")
+    proc = run_cli(str(rollout), "--out", str(out), "--title", "cli", real=True)
     assert proc.returncode == 0, proc.stderr
     assert_png(out)
 
 
 def test_cli_bad_inputs_exit_2_with_one_line(tmp_path):
     out = str(tmp_path / "fig.png")
-    assert_input_error(run_cli(str(tmp_path / "missing.npz"), "--out", out), "missing.npz")
+    assert_input_error(run_cli(str(tmp_path / "missing.npz"), "--out", out, real=True),
+                       "missing.npz")
 
     corrupt = tmp_path / "corrupt.npz"
     corrupt.write_bytes(b"not a zip file")

@@ -340,33 +340,53 @@ def _write(path, text):
     return path
 
 
-@pytest.mark.parametrize("case", list(BAD))
-def test_cli_bad_input_exits_2_with_one_line(tmp_path, tiny_file, case):
+def _bad_input_argv(tmp_path, tiny_file, case):
     override = BAD[case](tmp_path, tiny_file)
     args = {"--scenario-file": str(tiny_file), "--zeta": "1", "--eta": "1",
             "--out": str(tmp_path / "r.npz"), "--max-steps": "5"}
     if "--scenario" in override:
         del args["--scenario-file"]
     args.update(dict(zip(override[::2], override[1::2], strict=True)))
-    res = cli(*[x for kv in args.items() for x in kv])
-    assert res.returncode == 2, (res.stdout, res.stderr)
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1, res.stderr
+    return [x for kv in args.items() for x in kv]
+
+
+# In the test process (an escaping exception fails the test, as a traceback would): the
+# CLI's own handling of each case. The real interpreter's exit status and stderr are
+# checked once, below, for one case and for the seed that overflows PRNGKey.
+@pytest.mark.parametrize("case", list(BAD))
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, tiny_file, case, capsys):
+    code = rollout_cli.main(_bad_input_argv(tmp_path, tiny_file, case))
+    out, err = capsys.readouterr()
+    assert code == 2, (out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
     assert lines[0].startswith("error: ")
-    assert "Traceback" not in res.stderr
+    assert out == ""
+    assert not (tmp_path / "r.npz").exists()
+
+
+def test_cli_bad_input_in_a_real_process(tmp_path, tiny_file):
+    res = cli(*_bad_input_argv(tmp_path, tiny_file, "zeta zero"))
+    assert res.returncode == 2, (res.stdout, res.stderr)
+    assert res.stderr.strip().splitlines() == [res.stderr.strip()]
+    assert res.stderr.startswith("error: --zeta") and "Traceback" not in res.stderr
     assert res.stdout == ""
     assert not (tmp_path / "r.npz").exists()
 
 
 # PRNGKey(seed) aliases seeds >= 2**32 onto smaller ones (without x64) and overflows,
-# with a traceback, from 2**63: the CLI must refuse them.
+# with a traceback, from 2**63: the CLI must refuse them (2**64 in a real process).
 @pytest.mark.parametrize("seed", [2**32, 2**64])
-def test_cli_out_of_range_seed_exits_2(tmp_path, tiny_file, seed):
-    res = cli("--scenario-file", tiny_file, "--zeta", 1, "--eta", 1, "--seed", seed,
-              "--out", tmp_path / "r.npz", "--max-steps", 1)
-    assert res.returncode == 2, res.stderr[-500:]
-    assert len(res.stderr.strip().splitlines()) == 1
-    assert "Traceback" not in res.stderr
+def test_cli_out_of_range_seed_exits_2(tmp_path, tiny_file, seed, capsys):
+    argv = ["--scenario-file", str(tiny_file), "--zeta", "1", "--eta", "1", "--seed",
+            str(seed), "--out", str(tmp_path / "r.npz"), "--max-steps", "1"]
+    assert rollout_cli.main(argv) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    if seed == 2**64:
+        res = cli(*argv)
+        assert res.returncode == 2, res.stderr[-500:]
+        assert len(res.stderr.strip().splitlines()) == 1
+        assert "Traceback" not in res.stderr
 
 
 @pytest.mark.slow
