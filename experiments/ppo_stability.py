@@ -345,8 +345,8 @@ def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int
     """The run of variant `source` (trained if missing, in the same folders as its own
     row) whose best checkpoint on the *search* seeds a fine-tuned row starts from:
     {"run", "update", "minutes" and "env_steps" (up to that update), "run_minutes" and
-    "run_env_steps" (the whole run, all of which choosing the best took),
-    "search_episode_success"}."""
+    "run_env_steps" (the whole run, all of which choosing the best took), "curve" (its
+    search-seed points up to that update), "search_episode_success"}."""
     _, change = variant(source)
     config = change(base_config(given, seed, updates, curve_every,
                                 QUICK["ppo"] if quick else None))
@@ -357,6 +357,7 @@ def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int
     return {"run": str(run_dir), "update": int(best["update"]),
             "minutes": upto["minutes"], "env_steps": upto["env_steps"],
             "run_minutes": curve[-1]["minutes"], "run_env_steps": curve[-1]["env_steps"],
+            "curve": [p for p in curve if p["update"] <= best["update"]],
             "search_episode_success": best["episode_success"]}
 
 
@@ -426,12 +427,22 @@ def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
         ax.set_visible(False)
     for ax, (name, entry) in zip(axes[: len(per_variant)], per_variant.items(), strict=True):
         for k, seed in enumerate(entry["seeds"]):
-            ax.plot([p["update"] for p in seed["curve"]],
-                    [p["episode_success"] for p in seed["curve"]], marker="o", ms=2,
+            init = seed.get("init")
+            start = 0 if not init else init["update"]
+            if init:  # the source run up to its best, then the fine-tune from there
+                ax.plot([p["update"] for p in init["curve"]],
+                        [p["episode_success"] for p in init["curve"]], ls=":", marker="o",
+                        ms=2, color=f"C{k}")
+                ax.axvline(start, color="0.6", lw=0.6)
+            ax.plot([start] * bool(init) + [start + p["update"] for p in seed["curve"]],
+                    [init["search_episode_success"]] * bool(init)
+                    + [p["episode_success"] for p in seed["curve"]], marker="o", ms=2,
                     color=f"C{k}", label=f"seed {seed['train_seed']}")
         ax.axhline(ex.QUALITY, color="k", ls="--", lw=0.7)
         ax.set_title(name, fontsize=9)
-        ax.set_xlabel("update")
+        # A fine-tuned row: dotted, the source run up to its best (grey line), then on.
+        ax.set_xlabel("update (dotted: source run)" if entry["seeds"][0].get("init")
+                      else "update")
         ax.set_ylim(-0.02, 1.02)
     for ax in axes[::cols]:
         ax.set_ylabel("episode success\n(search seeds)", fontsize=8)

@@ -675,6 +675,14 @@ def test_failure_and_stability_scripts_run_at_quick_scale(tmp_path):
     assert stability.main(["ablation", "--quick", "--variants", "base,prio",
                            "--out", str(tmp_path / "s")]) == 0
     assert (tmp_path / "s" / "ablation.md").exists() and (tmp_path / "s" / "check.png").exists()
+    # A fine-tuned row starts from the base run's best checkpoint on the search seeds.
+    assert stability.main(["ablation", "--quick", "--variants", "guard", "--init-from-variant",
+                           "base", "--out", str(tmp_path / "s")]) == 0
+    row = _json(tmp_path / "s" / "ablation.json")["scenarios"]["narrow_passage"]["guard@base"]
+    init = row["seeds"][0]["init"]
+    assert init["run"].endswith("base/seed0") and init["update"] in (1, 2)
+    tuned = _json(Path(row["seeds"][0]["run"]) / "config.json")
+    assert (tuned["init_from"], tuned["init_step"]) == (init["run"], init["update"])
     assert _script("basins").main(["--quick", "--scenarios", "ordering_passage",
                                    "--out", str(tmp_path / "b")]) == 0
     assert _script("ordering").main(["--quick", "--scenarios", "ordering_passage",
