@@ -217,6 +217,9 @@ VARIANTS = {
                   "fine-tune's smaller steps)",
                   lambda c: dataclasses.replace(c, algo="apg", apg=dataclasses.replace(
                       c.apg, learning_rate=1e-4))),
+    "apg_gamma999": ("APG's discount gamma = 0.999 (its windows and its critic's "
+                     "targets), not 0.99", lambda c: dataclasses.replace(
+                         c, apg=dataclasses.replace(c.apg, gamma=0.999))),
     "reciprocal": ("reciprocal agent rows (each agent takes 1/2, no prediction)",
                    _controller(neighbour_model="reciprocal")),
     "share": ("learned pairwise shares s_ij + s_ji <= 1 in the reciprocal rows "

@@ -622,7 +622,7 @@ def test_stability_variants_change_only_their_levers():
                 "hold50": ["ppo.noise_hold"], "hold500": ["ppo.noise_hold"],
                 "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"],
                 "horizon120": [], "sync120": ["ppo.sync_clocks"],
-                "penalty50": ["controller.collision_penalty"], "apg_lr1e4": []}
+                "penalty50": ["controller.collision_penalty"], "apg_lr1e4": [], "apg_gamma999": []}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
@@ -630,6 +630,8 @@ def test_stability_variants_change_only_their_levers():
     slow = stability.variant("apg_lr1e4")[1](base)
     assert (slow.algo, slow.apg.learning_rate) == ("apg", 1e-4)
     assert dataclasses.replace(slow.apg, learning_rate=base.apg.learning_rate) == base.apg
+    long = stability.variant("apg_lr1e4+apg_gamma999")[1](base)
+    assert (long.algo, long.apg.learning_rate, long.apg.gamma) == ("apg", 1e-4, 0.999)
     # The shares need APG and reciprocal rows: alone on PPO they are refused, joined
     # after them they add their output.
     with pytest.raises(InputError, match="apg"):
