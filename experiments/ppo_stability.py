@@ -151,6 +151,12 @@ def _ppo(**kw):
     return lambda c: dataclasses.replace(c, ppo=dataclasses.replace(c.ppo, **kw))
 
 
+def _select(**kw):
+    """A PPO change that needs checkpoint selection on the 20 search seeds."""
+    return lambda c: _ppo(**kw)(dataclasses.replace(
+        c, select_episodes=max(c.select_episodes, 20)))
+
+
 def _add_output(config, name, **kw):
     """`config` whose policy also declares the output `name` (PolicyConfig.outputs)."""
     outputs = config.policy.outputs + (() if name in config.policy.outputs else (name,))
@@ -203,6 +209,14 @@ VARIANTS = {
                 lambda c: _ppo(sync_clocks=True)(dataclasses.replace(c, train_max_steps=120))),
     "anneal": ("exploration annealed: log-std capped from -0.5 to -2.5 over the run",
                lambda c: _ppo(std_decay_updates=c.updates, final_log_std=-2.5)(c)),
+    # Keeping the selected checkpoint (jcbf.train.ppo.anchor): the training loop plays
+    # the 20 search seeds at every checkpoint (what the curves play) and keeps the best.
+    "anchor": ("trust region around the best checkpoint on the search seeds: + 1.0 x "
+               "KL(pi_best || pi) in the loss", _select(anchor_coef=1.0)),
+    "anchor10": ("trust region around the best checkpoint on the search seeds: + 10 x "
+                 "KL(pi_best || pi) in the loss", _select(anchor_coef=10.0)),
+    "rollback": ("go on from the best checkpoint whenever one scores more than 0.1 below "
+                 "it on the search seeds", _select(rollback_margin=0.1)),
     # Beyond the gains (issue 26): the policy may also steer its CLF target, and (APG,
     # reciprocal rows) split each pair's barrier decrease by learned shares. Apply them
     # after "apg" and "reciprocal" (e.g. apg+reciprocal+share+target): every step of a

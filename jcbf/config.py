@@ -407,6 +407,16 @@ class PPOConfig:
     # episode every cut, to test whether that order made its update-15 peak (measured: it
     # does not bring the peak back; docs/stability, "Lock-step phases").
     sync_clocks: bool = False
+    # Keep the selected checkpoint (issue 24), both off by default and both needing
+    # TrainConfig.select_episodes (the search seeds choose the anchor, never the test
+    # seeds). anchor_coef: a trust region around the best checkpoint so far, the loss
+    # adds anchor_coef x KL(pi_best || pi) over the batch's agent-steps once a checkpoint
+    # has finished a selection episode (0: none). rollback_margin: a checkpoint whose
+    # selection episode success is more than this below the best's is kept as a
+    # checkpoint, and training goes on from the best's network with a fresh optimiser
+    # (None: never).
+    anchor_coef: float = 0.0
+    rollback_margin: float | None = None
     # Train under the sensing you deploy with (issue 27): perception levels
     # (PerceptionConfig), environment e of the batch sensing at level e % len(perception)
     # every update, so one batch can mix levels. () = perfect sensing (the paper's).
@@ -433,6 +443,13 @@ class PPOConfig:
         if self.lr_decay_updates is not None:
             check_int("lr_decay_updates", self.lr_decay_updates, 1)
         check_int("noise_hold", self.noise_hold, 1)
+        _check_number("anchor_coef", self.anchor_coef, 0.0)
+        if self.rollback_margin is not None and not (
+                isinstance(self.rollback_margin, int | float)
+                and not isinstance(self.rollback_margin, bool)
+                and 0.0 <= self.rollback_margin <= 1.0):
+            raise InputError.for_field("rollback_margin", f"must be in [0, 1] or None, "
+                                       f"got {self.rollback_margin!r}")
         if self.std_decay_updates is not None:
             check_int("std_decay_updates", self.std_decay_updates, 1)
         if not (isinstance(self.final_log_std, int | float)
@@ -573,6 +590,12 @@ class TrainConfig:
                     "are a deterministic function of the pair (both robots must compute "
                     "the same value), so PPO's likelihood ratio carries no gradient to them; "
                     "APG's gradient reaches them through the QP")
+        if ((self.ppo.anchor_coef > 0 or self.ppo.rollback_margin is not None)
+                and (self.algo != "ppo" or self.select_episodes == 0)):
+            raise InputError.for_field(
+                "ppo.anchor_coef" if self.ppo.anchor_coef > 0 else "ppo.rollback_margin",
+                "keeps the best checkpoint on the selection seeds: it needs algo 'ppo' and "
+                "select_episodes > 0")
         if self.policy.priority_input and not self.controller.draw_priorities:
             raise InputError.for_field(
                 "policy.priority_input", "needs controller.draw_priorities = True (the "

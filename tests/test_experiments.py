@@ -622,7 +622,9 @@ def test_stability_variants_change_only_their_levers():
                 "hold50": ["ppo.noise_hold"], "hold500": ["ppo.noise_hold"],
                 "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"],
                 "horizon120": [], "sync120": ["ppo.sync_clocks"],
-                "penalty50": ["controller.collision_penalty"], "apg_lr1e4": [], "apg_gamma999": []}
+                "penalty50": ["controller.collision_penalty"], "apg_lr1e4": [], "apg_gamma999": [],
+                "anchor": ["ppo.anchor_coef"], "anchor10": ["ppo.anchor_coef"],
+                "rollback": ["ppo.rollback_margin"]}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
@@ -645,6 +647,10 @@ def test_stability_variants_change_only_their_levers():
     assert changed(combined) == ["controller.unfinished_cost", "ppo.noise_hold"]
     assert stability.variant("guard")[1](base).ppo.lr_decay_updates == base.updates
     assert stability.variant("horizon120")[1](base).train_max_steps == 120
+    # The anchor options need the loop's selection on the 20 search seeds.
+    kept = stability.variant("anchor+rollback")[1](base)
+    assert (kept.select_episodes, kept.ppo.anchor_coef, kept.ppo.rollback_margin) == (
+        20, 1.0, 0.1)
     annealed = stability.variant("anneal")[1](base).ppo
     assert (annealed.std_decay_updates, annealed.final_log_std) == (base.updates, -2.5)
 

@@ -17,6 +17,7 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--value-clip on|off] [--value-norm on|off] [--critic-max-grad-norm G] \
         [--critic-learning-rate LR] [--target-kl KL] [--lr-decay-updates U] \
         [--noise-hold K] [--state-std] [--priorities] \
+        [--anchor-coef C] [--rollback-margin M]  (with --select-episodes) \
         [--init-from RUN [--init-step best|last|N]] \
         [--qp-rows KA,KO [--neighbour-backend dense|cells] [--cell-capacity C]]
 
@@ -175,6 +176,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="anneal exploration: cap the log-std, falling linearly from "
                              f"the initial {base.policy.init_log_std:g} to --final-log-std "
                              "over this many updates, then held")
+    levers.add_argument("--anchor-coef", type=float,
+                        help="trust region around the best checkpoint on the selection "
+                             "seeds: add this x KL(pi_best || pi) to the loss (needs "
+                             "--select-episodes; default 0, off)")
+    levers.add_argument("--rollback-margin", type=float,
+                        help="when a checkpoint's selection episode success is more than "
+                             "this below the best's, go on from the best checkpoint "
+                             "(needs --select-episodes; default off)")
     levers.add_argument("--train-max-steps", type=int,
                         help="curriculum: cut training episodes after this many steps "
                              "(bootstrapped); selection and evaluation play full episodes")
@@ -224,6 +233,7 @@ _FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
     "--noise-hold": ("noise_hold", "ppo"),
     "--std-decay-updates": ("std_decay_updates", "ppo"),
     "--train-max-steps": ("train_max_steps", None),
+    "--anchor-coef": ("anchor_coef", "ppo"), "--rollback-margin": ("rollback_margin", "ppo"),
     "--final-log-std": ("final_log_std", "ppo"),
 }
 # Flags that set a ControllerConfig field of the same name.

@@ -15,6 +15,7 @@ from jcbf.policies.distribution import (
     component_log_prob,
     entropy,
     from_cbf_params,
+    kl_divergence,
     log_det_jacobian,
     log_prob,
     log_prob_raw,
@@ -51,6 +52,6 @@ __all__ = [
     "OnlineCBF", "PolicyOutput", "RandomCBF", "action_size", "actor_mean", "apply",
     "apply_graph", "cbf_params_from_z", "check_period",
     "component_log_prob", "decide_from_z", "entropy", "fixed_cbf_params",
-    "from_cbf_params", "init", "local_graph", "log_det_jacobian", "log_prob",
+    "from_cbf_params", "init", "kl_divergence", "local_graph", "log_det_jacobian", "log_prob",
     "log_prob_raw", "output_fields", "sample", "to_cbf_params",
 ]

@@ -106,6 +106,20 @@ def log_prob(theta: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array
     return log_prob_raw(z, mean, log_std) - log_det_jacobian(z)
 
 
+def kl_divergence(mean_p: jax.Array, log_std_p: jax.Array, mean_q: jax.Array,
+                  log_std_q: jax.Array) -> jax.Array:
+    """KL(p || q) of two diagonal Gaussians over z, summed over the components:
+    [..., A] -> [...] (nats).
+
+    ``sum_k log(s_q / s_p) + (s_p^2 + (m_p - m_q)^2) / (2 s_q^2) - 1/2``. The squash
+    z -> theta is one bijection for both, and KL is invariant under a bijection, so this is
+    also the KL of the two distributions over the CBF parameters.
+    """
+    var_ratio = jnp.exp(2.0 * (log_std_p - log_std_q))
+    gap = (mean_p - mean_q) * jnp.exp(-log_std_q)
+    return jnp.sum(log_std_q - log_std_p + 0.5 * (var_ratio + gap * gap) - 0.5, axis=-1)
+
+
 def entropy(log_std: jax.Array) -> jax.Array:
     """Entropy of the Gaussian over z, summed over the 4 components: [..., 4] -> [...].
 

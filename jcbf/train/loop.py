@@ -33,6 +33,8 @@ from jcbf.runs.files import EVAL_DIR, LEARNING_CURVE_FILE
 from jcbf.scenarios import Scenario
 from jcbf.train.apg.update import compile_apg_update
 from jcbf.train.logging import MetricsLog
+from jcbf.train.ppo import anchor
+from jcbf.train.ppo.state import anchor_enabled
 from jcbf.train.ppo.update import compile_update
 from jcbf.train.runner import build_runner
 
@@ -47,20 +49,39 @@ def check_devices(config: TrainConfig) -> int:
 
 
 def _select(run_dir: Path, step: int, runner, config: TrainConfig, env_params,
-            seeds: list[int], bar) -> None:
-    """Play checkpoint `step` on the selection seeds and record it (jcbf.runs.selection)."""
+            seeds: list[int], bar):
+    """Play checkpoint `step` on the selection seeds and record it (jcbf.runs.selection);
+    returns the runner to save: with PPO's anchor options (jcbf.train.ppo.anchor), its
+    anchor and pending rollback updated from the scores."""
     net_params = jax.device_get(runner.net_params)
     scores = selection.play_checkpoint(net_params, config.policy, env_params, seeds)
-    if selection.record(run_dir, step, scores, net_params, seeds):
+    is_new = selection.record(run_dir, step, scores, net_params, seeds)
+    if is_new:
         bar.write(f"update {step}: new best on {len(seeds)} selection seeds (episode "
                   f"success {scores['episode_success']:.2f}, deep collisions "
                   f"{scores['deep_collisions']:.2f})")
+    if config.algo != "ppo" or not anchor_enabled(config.ppo):
+        return runner
+    saved = selection.read_selection(run_dir)
+    best = next(e for e in saved["checkpoints"] if int(e["step"]) == int(saved["best"]))
+    runner = anchor.after_selection(runner, scores, best, is_new, config.ppo)
+    if float(runner.algo_state["rollback"]):
+        bar.write(f"update {step}: episode success {scores['episode_success']:.2f} is more "
+                  f"than {config.ppo.rollback_margin:g} below the best's "
+                  f"({best['episode_success']:.2f}, update {best['step']}): training goes "
+                  "on from the best checkpoint")
+    return runner
 
 
 def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool = False,
           progress: bool = True, evaluate_at_end: bool = True):
     """Run (or resume) training; returns (runner, list of metric rows)."""
     num_devices = check_devices(config)
+    if (config.algo == "ppo" and anchor_enabled(config.ppo)
+            and jax.process_count() > 1):
+        raise InputError.for_field(
+            "ppo.anchor_coef" if config.ppo.anchor_coef > 0 else "ppo.rollback_margin",
+            "needs a single process: only the first process plays the selection seeds")
     env_params = env.training_env_params(scenario, config.controller)
     # What the updates play: the scenario's episodes, or their first train_max_steps
     # steps (a leaf of the params, so the same compiled update); selection and the final
@@ -72,6 +93,8 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
     start = 0
     if resume:
         start, runner = checkpoint.restore_latest(mngr, runner)
+        if config.algo == "ppo":  # the rollback the saved checkpoint asked for
+            runner = anchor.apply_rollback(runner, config.ppo)
     elif checkpoint.available_steps(mngr):  # library callers; the CLI checks earlier
         raise InputError(f"'{run_dir}' already holds checkpoints; resume it (resume=True) "
                          "or choose a new run_dir")
@@ -106,9 +129,14 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
             row.update({k: float(v) for k, v in metrics.items()})
             log.append(row)
             if (u + 1) % config.checkpoint_every == 0 or u + 1 == config.updates:
-                checkpoint.save(mngr, u + 1, runner)
+                # Scored before it is saved: the anchor options save what the scores
+                # decided (the network saved is the one scored either way).
                 if select_seeds and primary:
-                    _select(run_dir, u + 1, runner, config, env_params, select_seeds, bar)
+                    runner = _select(run_dir, u + 1, runner, config, env_params,
+                                     select_seeds, bar)
+                checkpoint.save(mngr, u + 1, runner)
+                if config.algo == "ppo":
+                    runner = anchor.apply_rollback(runner, config.ppo)
             bar.set_postfix(sps=f"{row['env_steps_per_s']:.0f}",
                             ret=f"{row['episode_return']:.1f}",
                             succ=f"{row['episode_success']:.2f}",

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from jcbf import policies as policy
 from jcbf.common.arrays import masked_mean
 from jcbf.config import PolicyConfig, PPOConfig
+from jcbf.train.ppo.anchor import anchor_penalty
 from jcbf.train.ppo.state import Transition
 
 
@@ -87,7 +88,7 @@ def gae_inputs(transitions: Transition, objective: str, gamma: float):
 
 
 def ppo_loss(net_params, batch: Transition, advantages, returns, ppo_config: PPOConfig,
-             policy_config: PolicyConfig):
+             policy_config: PolicyConfig, anchor=None):
     """Clipped PPO objective on a minibatch of environment-steps (leading axis [B]).
 
     advantages [B, N] (each agent's, or the team's shared by every agent); returns [B, N]
@@ -95,8 +96,11 @@ def ppo_loss(net_params, batch: Transition, advantages, returns, ppo_config: PPO
     under ``value_norm``).
     ``policy + vf_coef * value - ent_coef * entropy``; the policy and entropy terms are
     averaged over the active agent-steps, the value term over the agents' (or the
-    environments') steps. The network runs on the stored local graphs. Returns (total,
-    parts) with parts = {policy_loss, value_loss, entropy, approx_kl, clip_frac}.
+    environments') steps. The network runs on the stored local graphs. With `anchor`
+    (mean [B, N, A], log_std [B, N, A], weight []: the selected checkpoint's Gaussian,
+    :mod:`jcbf.train.ppo.anchor`) the total adds ``anchor_coef * weight * KL(anchor ||
+    pi)``. Returns (total, parts) with parts = {policy_loss, value_loss, entropy,
+    approx_kl, clip_frac} and anchor_kl with an anchor.
     """
     out = jax.vmap(policy.apply_graph, in_axes=(None, 0, None))(
         net_params, batch.graph, policy_config)
@@ -116,4 +120,8 @@ def ppo_loss(net_params, batch: Transition, advantages, returns, ppo_config: PPO
     total = policy_loss + ppo_config.vf_coef * critic_loss - ppo_config.ent_coef * entropy
     parts = {"policy_loss": policy_loss, "value_loss": critic_loss, "entropy": entropy,
              "approx_kl": approx_kl, "clip_frac": clip_frac}
+    if anchor is not None:
+        penalty, parts["anchor_kl"] = anchor_penalty(out, anchor, mask,
+                                                     ppo_config.anchor_coef)
+        total = total + penalty
     return total, parts

@@ -87,6 +87,20 @@ def init_algo_state(key: jax.Array, env_state: env.EnvState, config: PPOConfig,
     return algo_state
 
 
+def anchor_enabled(config: PPOConfig) -> bool:
+    """Whether the run keeps an anchor (``anchor_coef`` or ``rollback_margin`` set;
+    :mod:`jcbf.train.ppo.anchor`)."""
+    return config.anchor_coef > 0 or config.rollback_margin is not None
+
+
+def init_anchor(net_params) -> dict:
+    """The anchor's algo_state entries of a fresh run (:mod:`jcbf.train.ppo.anchor`): the
+    initial network as a placeholder anchor, weight 0 (no checkpoint selected yet), no
+    rollback pending."""
+    return {"anchor": net_params, "anchor_weight": jnp.zeros((), jnp.float32),
+            "rollback": jnp.zeros((), jnp.float32)}
+
+
 def perception_history(config: PPOConfig) -> int:
     """How many past true states training under perception keeps: the largest delay
     of ``config.perception`` + 1."""
@@ -116,10 +130,12 @@ def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig
                                 dtype=env_state.t.dtype)
     if not ppo_config.sync_clocks:  # the draw is made either way: the same key stream
         env_state = env_state.replace(t=clocks)
+    algo_state = init_algo_state(key_noise, env_state, ppo_config, policy_config)
+    if anchor_enabled(ppo_config):
+        algo_state.update(init_anchor(net_params))
     return RunnerState(net_params=net_params, opt_state=opt_state, env_state=env_state,
                        # A lock-step first episode starts at step 0: whole, logged.
                        stats=zero_stats(ppo_config.num_envs, env_params.num_agents,
                                         whole=ppo_config.sync_clocks),
                        key=key_run, update=jnp.zeros((), jnp.int32),
-                       algo_state=init_algo_state(key_noise, env_state, ppo_config,
-                                                  policy_config))
+                       algo_state=algo_state)

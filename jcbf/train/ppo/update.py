@@ -16,8 +16,9 @@ pytree, :class:`~jcbf.train.state.RunnerState`:
 The options of issue 24 (:class:`~jcbf.config.PPOConfig`) enter here: running return
 statistics for the critic's targets (``value_norm``, :mod:`jcbf.train.ppo.value_norm`),
 the unclipped value loss, separate actor and critic clips and learning rates, a learning
-rate decay, the KL guard (``target_kl``), held exploration noise (in collect) and
-annealed exploration (``std_decay_updates``, :func:`cap_log_std`). Every
+rate decay, the KL guard (``target_kl``), held exploration noise (in collect),
+annealed exploration (``std_decay_updates``, :func:`cap_log_std`) and the trust region
+around the selected checkpoint (``anchor_coef``, :mod:`jcbf.train.ppo.anchor`). Every
 update logs the explained variance of the critic, the KL and the clip fraction.
 
 The environment axis is sharded over ``jax.devices()`` (:mod:`jcbf.train.sharding`); the
@@ -37,6 +38,7 @@ from jcbf.rollout.step import policy_graph
 from jcbf.train.compile import compile_cached
 from jcbf.train.episodes import episode_summary
 from jcbf.train.ppo import value_norm
+from jcbf.train.ppo.anchor import anchor_outputs
 from jcbf.train.ppo.collect import collect
 from jcbf.train.ppo.losses import explained_variance, gae_inputs, ppo_loss
 from jcbf.train.ppo.state import make_optimizer
@@ -83,6 +85,11 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
     flat = lambda x: x.reshape((batch_size,) + x.shape[2:])
     # The loss reads the stored graphs; the states stay out of the shuffled minibatches.
     data = jax.tree.map(flat, (transitions.replace(state=None), advantages, targets))
+    # The trust region around the selected checkpoint (jcbf.train.ppo.anchor): the
+    # anchor's Gaussian on every stored graph, computed once, shuffled with the batch.
+    if ppo_config.anchor_coef > 0:
+        data = data + (anchor_outputs(runner, data[0].graph, policy_config),)
+    anchor_weight = runner.algo_state.get("anchor_weight")
     optimizer = make_optimizer(ppo_config)
     grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
     # KL guard: skip the rest of the update once a minibatch has moved this far.
@@ -90,8 +97,10 @@ def update(runner: RunnerState, env_params: env.EnvParams, ppo_config: PPOConfig
 
     def minibatch_step(carry, minibatch):
         net_params, opt_state, stopped = carry
-        batch, adv, ret = minibatch
-        (_, parts), grads = grad_fn(net_params, batch, adv, ret, ppo_config, policy_config)
+        batch, adv, ret = minibatch[:3]
+        anchor = None if len(minibatch) == 3 else (*minibatch[3], anchor_weight)
+        (_, parts), grads = grad_fn(net_params, batch, adv, ret, ppo_config, policy_config,
+                                    anchor)
         updates, new_opt_state = optimizer.update(grads, opt_state, net_params)
         new_params = optax.apply_updates(net_params, updates)
         parts["grad_norm"] = optax.tree.norm(grads)
