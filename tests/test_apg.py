@@ -67,41 +67,33 @@ def _avals(tree):
     return [(x.shape, x.dtype) for x in jax.tree.leaves(tree)]
 
 
-def test_update_traces_once_and_moves_both_networks():
-    params = env.make_env_params(SCENARIO)
-    runner = apg.init_apg_runner(jax.random.PRNGKey(0), params, APG, POLICY)
-    traces = []
-
-    def counted(r, p):
-        traces.append(1)
-        return apg.apg_update(r, p, APG, POLICY)
-
-    step = jax.jit(counted)
-    state = runner
-    for _ in range(3):
-        new_state, metrics = step(state, params)
-        assert _avals(new_state) == _avals(state)
-        state = new_state
-    assert len(traces) == 1 and int(state.update) == 3
-    for name in ("actor_loss", "grad_norm", "value_loss", "infeasible_rate", "frozen_rate",
-                 "clamped_rate", "corner_rate", "weak_rate"):
-        assert np.isfinite(float(metrics[name])), name
-    assert float(metrics["grad_finite"]) == 1.0
-    before_actor, before_critic = apg.split_params(runner.net_params)
-    after_actor, after_critic = apg.split_params(state.net_params)
-    moved = lambda a, b: any(not np.array_equal(x, y) for x, y in
-                             zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
-    assert moved(before_actor["actor"], after_actor["actor"])
-    assert moved(before_critic, after_critic)
-    # log_std takes no part in the deterministic policy: untouched.
-    np.testing.assert_array_equal(before_actor["log_std"], after_actor["log_std"])
-
-
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("apg")
     runner, rows = train.train(CONFIG, SCENARIO, run_dir, progress=False)
     return run_dir, runner, rows
+
+
+def test_update_keeps_its_types_and_moves_both_networks(straight):
+    """The run's 4 updates call one ahead-of-time compiled executable
+    (jcbf.train.compile), which refuses any other shape, dtype or weak type: so the
+    update's output state has its input's types and a jit of it traces once. Its
+    metrics are finite and both networks move; log_std takes no part."""
+    _, runner, rows = straight
+    params = env.training_env_params(SCENARIO, CONFIG.controller)  # what train() plays
+    start = apg.init_apg_runner(jax.random.PRNGKey(CONFIG.seed), params, APG, POLICY)
+    assert _avals(runner) == _avals(start) and int(runner.update) == 4
+    for name in ("actor_loss", "grad_norm", "value_loss", "infeasible_rate", "frozen_rate",
+                 "clamped_rate", "corner_rate", "weak_rate"):
+        assert all(np.isfinite(row[name]) for row in rows), name
+    assert all(row["grad_finite"] == 1.0 for row in rows)
+    before_actor, before_critic = apg.split_params(start.net_params)
+    after_actor, after_critic = apg.split_params(runner.net_params)
+    moved = lambda a, b: any(not np.array_equal(x, y) for x, y in
+                             zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True))
+    assert moved(before_actor["actor"], after_actor["actor"])
+    assert moved(before_critic, after_critic)
+    np.testing.assert_array_equal(before_actor["log_std"], after_actor["log_std"])
 
 
 def test_resume_is_bit_identical(straight, tmp_path):
