@@ -21,6 +21,9 @@ from jcbf.model.qp import kkt
 OSQP = SolverConfig(name="osqp")
 NUM_AUDIT = 400  # instances; the rates below were measured on exactly these (seed 7)
 _solve_one = jax.jit(lambda q, a, b, m: qp.solve_inequality_form(q, a, b, m, OSQP))
+# One program for every hand-built problem of the same shape (a new lambda per test would
+# trace and compile it again).
+_solve_problem = jax.jit(lambda p: qp.solve(p, OSQP))
 
 
 @pytest.fixture(scope="module")
@@ -106,14 +109,14 @@ def _strip(u_max=0.5, width=0.1):
 
 @pytest.mark.parametrize("width", [0.05, 0.2, 1.0])
 def test_constructed_infeasible_instances_are_flagged(width):
-    sol = jax.jit(lambda p: qp.solve(p, OSQP))(_strip(width=width))
+    sol = _solve_problem(_strip(width=width))
     assert int(sol.status) == qp.INFEASIBLE
     np.testing.assert_array_equal(np.asarray(sol.u), 0.0)
 
 
 def test_row_beyond_the_box_is_infeasible():
     prob = _strip().replace(cbf_h=jnp.array([-0.6, 1.0, 0.0]))  # u_x >= 0.6 > u_max
-    assert int(jax.jit(lambda p: qp.solve(p, OSQP))(prob).status) == qp.INFEASIBLE
+    assert int(_solve_problem(prob).status) == qp.INFEASIBLE
 
 
 def _one_row_problem(zeta, h=0.578):
