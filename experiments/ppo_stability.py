@@ -231,6 +231,10 @@ VARIANTS = {
                   "fine-tune's smaller steps)",
                   lambda c: dataclasses.replace(c, algo="apg", apg=dataclasses.replace(
                       c.apg, learning_rate=1e-4))),
+    "es": ("evolution strategies (--algo es) on the mean action's episodes: 16 "
+           "antithetic perturbations (sigma 0.002) x 8 common episodes per update, Adam "
+           "lr 3e-4", lambda c: dataclasses.replace(c, algo="es", es=dataclasses.replace(
+               c.es, learning_rate=3e-4))),
     "apg_gamma999": ("APG's discount gamma = 0.999 (its windows and its critic's "
                      "targets), not 0.99", lambda c: dataclasses.replace(
                          c, apg=dataclasses.replace(c.apg, gamma=0.999))),

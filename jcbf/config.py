@@ -50,7 +50,7 @@ TRAIN_COLLISION_PENALTY = 5.0
 OBJECTIVES = ("team", "individual")
 # Training algorithms (TrainConfig.algo): PPO (the paper's RL) or analytic policy
 # gradients through the differentiable environment and QP (jcbf.train.apg).
-ALGOS = ("ppo", "apg")
+ALGOS = ("ppo", "apg", "es")
 
 
 def _check_number(name: str, value: Any, minimum: float, inclusive: bool = True) -> None:
@@ -520,6 +520,41 @@ class APGConfig:
             _check_number(name, getattr(self, name), 0.0, inclusive=False)
 
 
+@dataclasses.dataclass(frozen=True)
+class ESConfig:
+    """Evolution strategies on the deployed controller (jcbf.train.es): antithetic
+    Gaussian perturbations of the actor's mean head, each played with the *mean* action on
+    the same fresh episodes, ranked by a fitness of what the experiments score (episode
+    success, agents reaching, SPL, deep collisions), and an Adam step along the ranked
+    perturbations (Salimans et al. 2017). Frozen and hashable: static under jit.
+
+    population: perturbations per update (even: +delta and -delta pairs); episodes: the
+    episodes every perturbation plays (common to all, with fresh layouts each update);
+    sigma: the perturbations' std, in parameter units; learning_rate: Adam's;
+    collision_weight: the fitness cost of an episode with a deep collision; horizon:
+    steps per episode (None: the scenario's max_steps, resolved when training starts).
+    """
+
+    population: int = 16
+    episodes: int = 8
+    sigma: float = 0.002
+    learning_rate: float = 1e-3
+    collision_weight: float = 1.0
+    horizon: int | None = None
+
+    def __post_init__(self):
+        check_int("population", self.population, 2)
+        if self.population % 2:
+            raise InputError.for_field("population", f"must be even (antithetic pairs), "
+                                       f"got {self.population}")
+        check_int("episodes", self.episodes, 1)
+        if self.horizon is not None:
+            check_int("horizon", self.horizon, 1)
+        for name in ("sigma", "learning_rate"):
+            _check_number(name, getattr(self, name), 0.0, inclusive=False)
+        _check_number("collision_weight", self.collision_weight, 0.0)
+
+
 # The named checkpoints TrainConfig.init_step accepts besides a step number.
 INIT_STEPS = ("best", "last")
 
@@ -553,6 +588,7 @@ class TrainConfig:
     # "ppo" (the default) or "apg" (ALGOS); apg: its settings (unused by PPO).
     algo: str = "ppo"
     apg: APGConfig = dataclasses.field(default_factory=APGConfig)
+    es: ESConfig = dataclasses.field(default_factory=ESConfig)
     # Fine-tuning (issue 24): start from the network (actor and critic) of another run's
     # checkpoint instead of a fresh one; the optimisers, the environments and the RNG
     # stream start fresh from `seed`. init_from: that run's folder (None: a fresh
@@ -603,18 +639,27 @@ class TrainConfig:
 
     @property
     def objective(self) -> str:
-        """What the run maximises: ``ppo.objective`` (OBJECTIVES); APG always the team's."""
-        return "team" if self.algo == "apg" else self.ppo.objective
+        """What the run maximises: ``ppo.objective`` (OBJECTIVES); APG and ES always the
+        team's."""
+        return "team" if self.algo in ("apg", "es") else self.ppo.objective
 
     @property
     def env_steps_per_update(self) -> int:
-        """Environment-steps one update consumes (num_envs x steps of the algorithm)."""
+        """Environment-steps one update consumes (num_envs x steps of the algorithm; ES:
+        population x episodes x its horizon, which must be resolved)."""
         if self.algo == "apg":
             return self.apg.num_envs * self.apg.horizon
+        if self.algo == "es":
+            if self.es.horizon is None:
+                raise InputError.for_field("es.horizon", "is resolved from the scenario "
+                                           "when training starts")
+            return self.es.population * self.es.episodes * self.es.horizon
         return self.ppo.num_envs * self.ppo.num_steps
 
     @property
     def num_envs(self) -> int:
+        if self.algo == "es":
+            return self.es.population * self.es.episodes
         return self.apg.num_envs if self.algo == "apg" else self.ppo.num_envs
 
 
@@ -630,7 +675,8 @@ def train_config_from_dict(data: dict) -> TrainConfig:
     controller["solver"] = SolverConfig(**controller["solver"])
     ppo = {**_PPO_FIELDS_ADDED, **data.pop("ppo")}
     apg = APGConfig(**data.pop("apg", {}))
-    return TrainConfig(ppo=PPOConfig(**ppo), apg=apg,
+    es = ESConfig(**data.pop("es", {}))
+    return TrainConfig(ppo=PPOConfig(**ppo), apg=apg, es=es,
                        policy=PolicyConfig(**data.pop("policy")),
                        controller=ControllerConfig(**controller), **data)
 

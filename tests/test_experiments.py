@@ -624,7 +624,7 @@ def test_stability_variants_change_only_their_levers():
                 "horizon120": [], "sync120": ["ppo.sync_clocks"],
                 "penalty50": ["controller.collision_penalty"], "apg_lr1e4": [], "apg_gamma999": [],
                 "anchor": ["ppo.anchor_coef"], "anchor10": ["ppo.anchor_coef"],
-                "rollback": ["ppo.rollback_margin"]}
+                "rollback": ["ppo.rollback_margin"], "es": []}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
@@ -647,6 +647,8 @@ def test_stability_variants_change_only_their_levers():
     assert changed(combined) == ["controller.unfinished_cost", "ppo.noise_hold"]
     assert stability.variant("guard")[1](base).ppo.lr_decay_updates == base.updates
     assert stability.variant("horizon120")[1](base).train_max_steps == 120
+    es = stability.variant("es")[1](base)
+    assert (es.algo, es.es.learning_rate) == ("es", 3e-4)
     # The anchor options need the loop's selection on the 20 search seeds.
     kept = stability.variant("anchor+rollback")[1](base)
     assert (kept.select_episodes, kept.ppo.anchor_coef, kept.ppo.rollback_margin) == (

@@ -12,7 +12,8 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--epochs K] [--minibatches B] [--objective team|individual] \
         [--truncation bootstrap|cut] [--neighbour-model velocity|reciprocal] \
         [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed] \
-        [--aggregation sum|mean|attention] [--algo ppo|apg] [--horizon H] \
+        [--aggregation sum|mean|attention] [--algo ppo|apg|es] [--horizon H] \
+        [--population P --es-episodes K --es-sigma S]  (with --algo es) \
         [--gamma G] [--ent-coef C] [--completion-bonus B] [--unfinished-cost C] \
         [--value-clip on|off] [--value-norm on|off] [--critic-max-grad-norm G] \
         [--critic-learning-rate LR] [--target-kl KL] [--lr-decay-updates U] \
@@ -74,7 +75,7 @@ from jcbf.train.runner import resolve_init_step
 
 # Library fields whose flag is not simply --field-name.
 FLAGS = {"bootstrap_truncation": "--truncation", "clip_value": "--value-clip",
-         "outputs": "--policy-outputs"}
+         "outputs": "--policy-outputs", "episodes": "--es-episodes", "sigma": "--es-sigma"}
 # --truncation's choices -> PPOConfig.bootstrap_truncation.
 TRUNCATIONS = {"bootstrap": True, "cut": False}
 
@@ -198,11 +199,22 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"the annealed log-std's end (default {base.ppo.final_log_std})")
     add_qp_rows_arguments(parser)
     parser.add_argument("--algo", choices=ALGOS,
-                        help="ppo (default) or apg: the team return differentiated through "
-                             "env.step and the QP over --horizon steps (jcbf.train.apg); "
-                             "--num-envs and --learning-rate then set APG's")
+                        help="ppo (default); apg: the team return differentiated through "
+                             "env.step and the QP over --horizon steps (jcbf.train.apg), "
+                             "--num-envs and --learning-rate then set APG's; es: evolution "
+                             "strategies on the mean action's episodes (jcbf.train.es), "
+                             "--learning-rate then sets its Adam's")
     parser.add_argument("--horizon", type=int,
                         help=f"APG window H in steps (default {base.apg.horizon})")
+    parser.add_argument("--population", type=int,
+                        help=f"ES: perturbations per update, even (default "
+                             f"{base.es.population})")
+    parser.add_argument("--es-episodes", type=int,
+                        help=f"ES: episodes each perturbation plays (default "
+                             f"{base.es.episodes})")
+    parser.add_argument("--es-sigma", type=float,
+                        help=f"ES: perturbation std in parameter units (default "
+                             f"{base.es.sigma:g})")
     parser.add_argument("--init-from", metavar="RUN",
                         help="fine-tune: start from the network of this run folder's "
                              "checkpoint --init-step (same policy flags; fresh optimisers "
@@ -318,10 +330,22 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
         if algo != "apg":
             raise InputError("--horizon is APG's window; use it with --algo apg")
         apg_kw["horizon"] = args.horizon
+    es_kw = {}
+    if algo == "es" and "learning_rate" in ppo_kw:
+        es_kw["learning_rate"] = ppo_kw.pop("learning_rate")
+    for flag, field in (("population", "population"), ("es_episodes", "episodes"),
+                        ("es_sigma", "sigma")):
+        if getattr(args, flag) is not None:
+            if algo != "es":
+                raise InputError(f"--{flag.replace('_', '-')} is an ES setting; use it "
+                                 "with --algo es")
+            es_kw[field] = getattr(args, flag)
     ppo_config = dataclasses.replace(base.ppo, **ppo_kw)
     apg_config = dataclasses.replace(base.apg, **apg_kw)
-    return dataclasses.replace(base, ppo=ppo_config, apg=apg_config, policy=policy_config,
-                               controller=controller, algo=algo, **top)
+    es_config = dataclasses.replace(base.es, **es_kw)
+    return dataclasses.replace(base, ppo=ppo_config, apg=apg_config, es=es_config,
+                               policy=policy_config, controller=controller, algo=algo,
+                               **top)
 
 
 def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig) -> TrainConfig:

@@ -33,6 +33,7 @@ from jcbf.plot import plot_quality_curves
 from jcbf.rollout.runner import online_episodes
 from jcbf.runs import METRICS_FILE, checkpoint, load_policies, load_policy
 from jcbf.scenarios import Scenario
+from jcbf.train.runner import resolve_config
 
 # The paper's "all agents reach their destinations", as a rate over held-out episodes.
 QUALITY = 0.9
@@ -70,7 +71,7 @@ def learning_curve(policy: TrainedPolicy, scenario: Scenario, seeds: Sequence[in
     mngr.close()
     minutes = update_minutes(policy.run_dir)
     params = experiment_env_params(scenario, policy.controller, max_steps)
-    per_update = policy.config.env_steps_per_update
+    per_update = resolve_config(policy.config, scenario).env_steps_per_update
     curve = []
     for net_params, policy_config, step in load_policies(policy.run_dir, steps):
         _, per_episode = online_episodes(net_params, policy_config, params, seeds)

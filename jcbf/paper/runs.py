@@ -22,6 +22,7 @@ from jcbf.runs import (
 )
 from jcbf.scenarios import Scenario
 from jcbf.train.loop import train
+from jcbf.train.runner import resolve_config
 
 
 def log(message: str) -> None:
@@ -114,8 +115,9 @@ def train_or_load(config: TrainConfig, scenario: Scenario, run_dir: str | Path,
         resume = bool(steps)
     check_writable(config_path, "run folder")
     write_run_files(run_dir, config, scenario)
+    per_update = resolve_config(config, scenario).env_steps_per_update
     log(f"{'resuming' if resume else 'training'} {config.updates} updates of "
-        f"{config.num_envs} x {config.env_steps_per_update // config.num_envs} steps "
+        f"{config.num_envs} x {per_update // config.num_envs} steps "
         f"({config.algo}) on {scenario.name} in "
         f"{run_dir}")
     runner, _ = train(config, scenario, run_dir, resume=resume, progress=progress,

@@ -32,11 +32,12 @@ from jcbf.runs import checkpoint, selection
 from jcbf.runs.files import EVAL_DIR, LEARNING_CURVE_FILE
 from jcbf.scenarios import Scenario
 from jcbf.train.apg.update import compile_apg_update
+from jcbf.train.es.update import compile_es_update
 from jcbf.train.logging import MetricsLog
 from jcbf.train.ppo import anchor
 from jcbf.train.ppo.state import anchor_enabled
 from jcbf.train.ppo.update import compile_update
-from jcbf.train.runner import build_runner
+from jcbf.train.runner import build_runner, resolve_config
 
 
 def check_devices(config: TrainConfig) -> int:
@@ -76,6 +77,7 @@ def _select(run_dir: Path, step: int, runner, config: TrainConfig, env_params,
 def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool = False,
           progress: bool = True, evaluate_at_end: bool = True):
     """Run (or resume) training; returns (runner, list of metric rows)."""
+    config = resolve_config(config, scenario)  # ES: its episodes' length
     num_devices = check_devices(config)
     if (config.algo == "ppo" and anchor_enabled(config.ppo)
             and jax.process_count() > 1):
@@ -102,6 +104,9 @@ def train(config: TrainConfig, scenario: Scenario, run_dir: Path, resume: bool =
     if config.algo == "apg":
         update_fn, compile_s = compile_apg_update(runner, train_params, config.apg,
                                                   config.policy)
+    elif config.algo == "es":
+        update_fn, compile_s = compile_es_update(runner, train_params, config.es,
+                                                 config.policy)
     else:
         update_fn, compile_s = compile_update(runner, train_params, config.ppo,
                                               config.policy)

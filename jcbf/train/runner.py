@@ -13,9 +13,20 @@ from jcbf.model import env
 from jcbf.runs.files import CONFIG_FILE
 from jcbf.runs.policy import load_policy
 from jcbf.train.apg.update import init_apg_runner
+from jcbf.train.es.update import init_es_runner, resolve_horizon
 from jcbf.train.ppo.collect import warm_up
 from jcbf.train.ppo.state import init_runner
 from jcbf.train.sharding import env_mesh, shard_runner
+
+
+def resolve_config(config: TrainConfig, scenario) -> TrainConfig:
+    """`config` with what depends on the scenario filled in: ES's horizon (None: the
+    scenario's max_steps, :func:`jcbf.train.es.resolve_horizon`). Other configs are
+    returned as they are."""
+    if config.algo != "es":
+        return config
+    return dataclasses.replace(config, es=resolve_horizon(
+        config.es, env.training_env_params(scenario, config.controller)))
 
 
 def build_runner(config: TrainConfig, env_params: env.EnvParams, mesh=None,
@@ -29,6 +40,9 @@ def build_runner(config: TrainConfig, env_params: env.EnvParams, mesh=None,
     if config.algo == "apg":  # the APG trainer has its own optimisers
         runner = init_apg_runner(jax.random.PRNGKey(config.seed), env_params, config.apg,
                                  config.policy)
+    elif config.algo == "es":
+        runner = init_es_runner(jax.random.PRNGKey(config.seed), env_params, config.es,
+                                config.policy)
     else:
         runner = init_runner(jax.random.PRNGKey(config.seed), env_params, config.ppo,
                              config.policy)

@@ -1,0 +1,114 @@
+"""The ES trainer (jcbf.train.es): ranks and fitness against hand values, the estimator
+against a known gradient, and a short run that moves only the mean head and resumes bit
+for bit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import make_scenario
+
+from jcbf import train
+from jcbf.cli import train as train_cli
+from jcbf.common.errors import InputError
+from jcbf.config import ESConfig, PolicyConfig, TrainConfig
+from jcbf.model import env
+from jcbf.train import es
+
+# Two agents swapping head-on, 1 m apart (a 0.04 m offset): the agent rows bind where they
+# meet, so how far they get (the fitness) depends on the gains.
+SCENARIO = make_scenario([[-0.5, 0.02], [0.5, -0.02]], [[0.5, 0.02], [-0.5, -0.02]],
+                         [[0.0, 1.4]], max_steps=40, perturb=0.05)
+ES = ESConfig(population=4, episodes=2, sigma=0.01)
+CONFIG = dataclasses.replace(TrainConfig(), scenario=None, scenario_file="tiny.json",
+                             updates=4, checkpoint_every=2, eval_episodes=0, algo="es",
+                             es=ES, policy=PolicyConfig(hidden=8))
+
+
+def test_centred_ranks_hand_values():
+    np.testing.assert_allclose(es.centred_ranks(jnp.array([3.0, 1.0, 2.0])), [0.5, -0.5, 0.0])
+    # Ties share their mean rank: the two 1s hold ranks 1 and 2 of 0..3, so 1.5 each.
+    np.testing.assert_allclose(es.centred_ranks(jnp.array([1.0, 1.0, 0.0, 5.0])),
+                               [0.0, 0.0, -0.5, 0.5])
+    np.testing.assert_allclose(es.centred_ranks(jnp.array([2.0, 2.0, 0.0])),
+                               [0.25, 0.25, -0.5])
+    np.testing.assert_allclose(es.centred_ranks(jnp.zeros(4)), 0.0)
+
+
+def test_fitness_hand_values():
+    metrics = {"episode_success": jnp.array([1.0, 0.0, 1.0]),
+               "success": jnp.array([1.0, 0.75, 1.0]),
+               "spl": jnp.array([0.8, 0.5, 0.9]),
+               "deep_collisions": jnp.array([0.0, 0.0, 3.0]),
+               "remaining": jnp.array([0.0, 0.5, 0.0])}
+    np.testing.assert_allclose(es.fitness(metrics, collision_weight=2.0),
+                               [2.08, 0.75, 2.09 - 2.0], rtol=1e-6)
+
+
+def test_ascent_direction_follows_a_known_gradient():
+    """f(x) = -|x - c|^2 at x = 0 has gradient 2c; antithetic ranked perturbations
+    estimate its direction (cosine near 1 with many members)."""
+    target = jnp.array([1.0, -2.0, 0.5, 0.0, 3.0])
+    half = jax.random.normal(jax.random.PRNGKey(0), (256, 5))
+    directions = jnp.concatenate([half, -half])
+    sigma = 0.1
+    scores = -jnp.sum((sigma * directions - target) ** 2, axis=1)
+    ascent = es.ascent_direction(scores, directions, sigma)
+    cosine = jnp.dot(ascent, target) / (jnp.linalg.norm(ascent) * jnp.linalg.norm(target))
+    assert float(cosine) > 0.95
+    # Scale-free: any increasing map of the scores gives the same estimate.
+    np.testing.assert_allclose(es.ascent_direction(jnp.exp(scores), directions, sigma),
+                               ascent, rtol=1e-6)
+
+
+def test_config_and_flags():
+    with pytest.raises(InputError, match="population"):
+        ESConfig(population=5)
+    with pytest.raises(InputError, match="sigma"):
+        ESConfig(sigma=0.0)
+    parser = train_cli.build_parser()
+    args = parser.parse_args(["--scenario", "poc", "--out", "x", "--algo", "es",
+                              "--population", "8", "--es-episodes", "3", "--es-sigma", "0.01",
+                              "--learning-rate", "1e-4"])
+    config = train_cli.config_from_args(args, TrainConfig())
+    assert config.es == ESConfig(population=8, episodes=3, sigma=0.01, learning_rate=1e-4)
+    assert config.ppo == TrainConfig().ppo and config.num_envs == 24
+    assert train_cli.main(["--scenario", "poc", "--out", "x", "--population", "8"]) == 2
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("es")
+    runner, rows = train.train(CONFIG, SCENARIO, run_dir, progress=False)
+    return run_dir, runner, rows
+
+
+def test_update_moves_only_the_mean_head(straight):
+    _, runner, rows = straight
+    params = env.training_env_params(SCENARIO, CONFIG.controller)
+    start = train.build_runner(dataclasses.replace(CONFIG, es=es.resolve_horizon(ES, params)),
+                               params)
+    assert int(runner.update) == 4
+    for group, before in start.net_params["params"].items():
+        after = runner.net_params["params"][group]
+        moved = any(not np.array_equal(a, b) for a, b in zip(
+            jax.tree.leaves(before), jax.tree.leaves(after), strict=True))
+        assert moved == (group in es.PERTURBED), group
+    for row in rows:
+        assert row["episodes"] == ES.population * ES.episodes
+        assert row["env_steps"] % (ES.population * ES.episodes * SCENARIO.max_steps) == 0
+        for name in ("fitness_mean", "fitness_max", "episode_success", "success"):
+            assert np.isfinite(row[name]), name
+        assert row["fitness_max"] >= row["fitness_mean"]
+
+
+def test_resume_is_bit_identical(straight, tmp_path):
+    _, runner, _ = straight
+    train.train(dataclasses.replace(CONFIG, updates=2), SCENARIO, tmp_path, progress=False)
+    resumed, _ = train.train(CONFIG, SCENARIO, tmp_path, resume=True, progress=False)
+    for a, b in zip(jax.tree.leaves(runner), jax.tree.leaves(resumed), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
