@@ -7,6 +7,8 @@ it, and which training levers keep it.
         [--scenarios narrow_passage] [--train-seeds 0,1,2] [--updates 80]
         [--curve-every 5] [--seeds 20] [--out results/stability] [--quick]
         [--init-from-variant base --init-updates 20]
+    python experiments/ppo_stability.py fragility --run RUN --step N [--compare-step M]
+        [--seeds 20] [--out OUT]
 
 ``check`` (the decisive check): one run of jcbf.train's defaults, checkpointed every
 ``--curve-every`` updates; every checkpoint plays the *search* seeds (1000..) with the
@@ -14,6 +16,9 @@ mean action and with sampled actions, and reports the gamma-discounted team retu
 PPO maximises (the run's own reward, shaping included), the undiscounted return, episode
 success and success. If a later checkpoint has the higher discounted return but the lower
 success, the objective itself prefers what training converges to.
+
+``fragility --run RUN --step N``: the mean action of one checkpoint with its actor's mean
+head randomly perturbed (relative sizes :data:`FRAGILITY_SCALES`), on the search seeds.
 
 ``ablation``: one lever at a time (:data:`VARIANTS`), each trained with every training
 seed; learning curves on the search seeds every ``--curve-every`` updates, the
@@ -35,6 +40,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jcbf import paper as ex
@@ -50,8 +57,10 @@ from jcbf.paper.learned import (
 from jcbf.paper.runs import log, train_or_load
 from jcbf.paper.seeds import split_seeds
 from jcbf.plot.style import new_figure, save_png
-from jcbf.runs import METRICS_FILE
+from jcbf.rollout.runner import online_episodes
+from jcbf.runs import METRICS_FILE, load_policy, read_run_config
 from jcbf.scenarios import get_scenario, scenario_list
+from jcbf.train.es import PERTURBED
 
 QUICK = {"updates": 2, "curve_every": 1, "seeds": 2, "max_steps": 20,
          "ppo": PPOConfig(num_envs=8, num_steps=8, epochs=1, minibatches=2)}
@@ -455,9 +464,9 @@ def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
                         [p["episode_success"] for p in init["curve"]], ls=":", marker="o",
                         ms=2, color=f"C{k}")
                 ax.axvline(start, color="0.6", lw=0.6)
+            first = [init["search_episode_success"]] if init else []
             ax.plot([start] * bool(init) + [start + p["update"] for p in seed["curve"]],
-                    [init["search_episode_success"]] * bool(init)
-                    + [p["episode_success"] for p in seed["curve"]], marker="o", ms=2,
+                    first + [p["episode_success"] for p in seed["curve"]], marker="o", ms=2,
                     color=f"C{k}", label=f"seed {seed['train_seed']}")
         ax.axhline(ex.QUALITY, color="k", ls="--", lw=0.7)
         ax.set_title(name, fontsize=9)
@@ -472,11 +481,77 @@ def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:
     save_png(fig, path)
 
 
+# The fragility probe's perturbation sizes (relative to each weight array's std) and draws.
+FRAGILITY_SCALES = (0.001, 0.003, 0.01, 0.03)
+FRAGILITY_DRAWS = 4
+
+
+def run_fragility(args, quick: bool) -> int:
+    """Is a checkpoint's mean-action controller a knife-edge in parameter space? Random
+    Gaussian perturbations of its actor's mean head (each weight array's noise scaled by
+    that array's std) played on the search seeds: if small random moves keep the score
+    while training's moves destroy it, training's direction is what leaves it."""
+    if args.run is None or args.step is None:
+        raise InputError("fragility needs --run RUN --step N")
+    run_dir = Path(args.run)
+    net, policy_config, step = load_policy(run_dir, args.step)
+    config = read_run_config(run_dir)
+    scenario = get_scenario(path=str(run_dir / "scenario.json"))
+    params = ex.experiment_env_params(scenario, config.controller,
+                                      QUICK["max_steps"] if quick else None)
+    search, _ = split_seeds(QUICK["seeds"] if quick else args.seeds)
+
+    def score(net_params):
+        _, per_episode = jax.device_get(online_episodes(net_params, policy_config, params,
+                                                        search))
+        return {m: float(np.mean(per_episode[m])) for m in ("episode_success",
+                                                             "deep_collisions")}
+
+    out = {"run": str(run_dir), "step": int(step), "search_seeds": search,
+           "unperturbed": score(net), "perturbed": {}}
+    key = jax.random.PRNGKey(0)
+    head = {k: v for k, v in net["params"].items() if k in PERTURBED}
+    leaves, tree = jax.tree.flatten(head)
+    if args.compare_step is not None:  # how far training moved the same weights
+        other, _, _ = load_policy(run_dir, args.compare_step)
+        later = jax.tree.leaves({k: other["params"][k] for k in head})
+        moves = [float(np.sqrt(np.mean((np.asarray(b) - np.asarray(a)) ** 2))
+                       / np.std(np.asarray(a)))
+                 for a, b in zip(leaves, later, strict=True)
+                 if np.size(a) > 1 and np.std(np.asarray(a)) > 0]
+        out["moved_to"] = {"step": args.compare_step, "score": score(other),
+                           "relative_rms_move_median": float(np.median(moves)),
+                           "relative_rms_move_max": float(np.max(moves))}
+        log(f"step {step} -> {args.compare_step}: rms move / array std median "
+            f"{np.median(moves):.3f}, max {np.max(moves):.3f}")
+    for scale in FRAGILITY_SCALES[:1] if quick else FRAGILITY_SCALES:
+        draws = []
+        for _ in range(1 if quick else FRAGILITY_DRAWS):
+            key, sub = jax.random.split(key)
+            noise = [scale * jnp.std(x) * jax.random.normal(k, x.shape)
+                     for x, k in zip(leaves, jax.random.split(sub, len(leaves)), strict=True)]
+            moved = jax.tree.unflatten(tree, [x + d for x, d in zip(leaves, noise,
+                                                                    strict=True)])
+            draws.append(score({**net, "params": {**net["params"], **moved}}))
+        out["perturbed"][str(scale)] = draws
+        log(f"relative noise {scale:g}: episode success "
+            f"{[round(d['episode_success'], 2) for d in draws]}")
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    write_json(Path(args.out) / "fragility.json", out)
+    print(f"wrote {Path(args.out) / 'fragility.json'}")
+    return 0
+
+
 @cli_main
 def main(argv: list[str] | None = None) -> int:
     parser = Parser(prog="python experiments/ppo_stability.py",
                     description=__doc__.split("\n\n")[0])
-    parser.add_argument("what", choices=("check", "ablation"))
+    parser.add_argument("what", choices=("check", "ablation", "fragility"))
+    parser.add_argument("--run", help="fragility: the run folder")
+    parser.add_argument("--step", type=int, help="fragility: its checkpoint")
+    parser.add_argument("--compare-step", type=int,
+                        help="fragility: also how far training moved the weights from "
+                             "--step to this checkpoint (rms / each array's std)")
     parser.add_argument("--scenario", default="narrow_passage", help="check's scenario")
     parser.add_argument("--train-seed", type=int, default=0, help="check's training seed")
     parser.add_argument("--variants", default=",".join(VARIANTS),
@@ -501,6 +576,8 @@ def main(argv: list[str] | None = None) -> int:
             raise InputError.for_field(name.replace("_", "-"), "must be >= 1")
     if args.what == "ablation":
         return run_ablation(args, args.quick)
+    if args.what == "fragility":
+        return run_fragility(args, args.quick)
     return run_check(args, args.quick)
 
 
