@@ -662,6 +662,7 @@ def test_stability_variants_change_only_their_levers():
     ("ppo_stability", ["check", "--curve-every", "0"], "--curve-every"),
     ("ppo_stability", ["ablation", "--init-from-variant", "nope"], "--init-from-variant"),
     ("ppo_stability", ["ablation", "--init-updates", "0"], "--init-updates"),
+    ("ppo_stability", ["fragility", "--step", "15"], "fragility needs --run"),
     ("basins", ["--points", "1"], "--points"),
     ("basins", ["--scenarios", "nope"], "unknown scenario"),
     ("orca_baseline", ["--sizes", "8,16", "--scale-seeds", "1"], "--scale-seeds"),
@@ -693,6 +694,17 @@ def test_failure_and_stability_scripts_run_at_quick_scale(tmp_path):
     assert init["run"].endswith("base/seed0") and init["update"] in (1, 2)
     tuned = _json(Path(row["seeds"][0]["run"]) / "config.json")
     assert (tuned["init_from"], tuned["init_step"]) == (init["run"], init["update"])
+    # The fragility probe on that base run: unperturbed, its checkpoint scores what the
+    # ablation's curve measured for it on the same search seeds.
+    assert stability.main(["fragility", "--quick", "--run", init["run"], "--step", "1",
+                           "--compare-step", "2", "--out", str(tmp_path / "f")]) == 0
+    probe = _json(tmp_path / "f" / "fragility.json")
+    base_curve = _json(tmp_path / "s" / "ablation.json")["scenarios"]["narrow_passage"][
+        "guard@base"]["seeds"][0]["init"]["curve"]
+    point = next(p for p in base_curve if p["update"] == 1)  # quick: every update
+    assert probe["unperturbed"]["episode_success"] == point["episode_success"]
+    assert len(probe["perturbed"]) == 1 and probe["moved_to"]["step"] == 2
+    assert probe["moved_to"]["relative_rms_move_median"] > 0
     assert _script("basins").main(["--quick", "--scenarios", "ordering_passage",
                                    "--out", str(tmp_path / "b")]) == 0
     assert _script("ordering").main(["--quick", "--scenarios", "ordering_passage",
