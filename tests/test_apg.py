@@ -48,13 +48,15 @@ def test_window_gradient_matches_central_differences_in_float64():
         actor["actor_mean"]["bias"] = jnp.array([0.4, -0.3, 0.5, 0.2])
         key = jax.random.PRNGKey(0)
 
-        @jax.jit
-        def loss(bias):
+        def window_loss(bias):
             a = dict(actor, actor_mean=dict(actor["actor_mean"], bias=bias))
             return apg._window(a, critic, runner, params, config, POLICY, key)[0]
 
+        # One program for the value and the gradient (the differences use its value).
+        value_and_grad = jax.jit(jax.value_and_grad(window_loss))
+        loss = lambda b: value_and_grad(b)[0]  # noqa: E731
         bias = actor["actor_mean"]["bias"]
-        grad = jax.jit(jax.grad(loss))(bias)
+        grad = value_and_grad(bias)[1]
         eps = 1e-6
         for k in range(4):
             e = jnp.zeros(4).at[k].set(eps)

@@ -57,10 +57,11 @@ def test_completion_shaping_is_off_by_default_and_in_the_team_return():
     plain = env.make_env_params(scenario)
     shaped = env.make_env_params(scenario, ControllerConfig(completion_bonus=10.0,
                                                             unfinished_cost=0.25))
-    state = env.reset(jax.random.PRNGKey(0), plain)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0), plain)
     theta = jnp.ones((2, 4))
-    _, r_plain, _, _ = env.step(state, theta, plain)
-    _, r_shaped, _, _ = env.step(state, theta, shaped)
+    step = jax.jit(env.step)  # one program for both: the shaping weights are arrays
+    _, r_plain, _, _ = step(state, theta, plain)
+    _, r_shaped, _, _ = step(state, theta, shaped)
     # First step: both agents away and neither arrives: only the cost.
     np.testing.assert_allclose(r_shaped, r_plain - 0.25, rtol=1e-6)
     before = jnp.zeros(2, bool)
@@ -226,8 +227,9 @@ def test_state_dependent_std_starts_at_the_base_and_stays_bounded():
     config = dataclasses.replace(POLICY_CONFIG, state_dependent_std=True)
     params = policies.init(jax.random.PRNGKey(0), ENV_PARAMS, config)
     assert "actor_log_std" in params["params"]
-    state = env.reset(jax.random.PRNGKey(1), ENV_PARAMS)
-    out = policies.apply(params, state, ENV_PARAMS, config)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(1), ENV_PARAMS)
+    apply = jax.jit(policies.apply, static_argnums=3)
+    out = apply(params, state, ENV_PARAMS, config)
     np.testing.assert_allclose(out.log_std, config.init_log_std)
     # A random offset layer: per-agent stds that differ, within the bound of the base.
     leaves, tree = jax.tree.flatten(params["params"]["actor_log_std"])
@@ -235,7 +237,7 @@ def test_state_dependent_std_starts_at_the_base_and_stays_bounded():
     big = jax.tree.unflatten(tree, [3.0 * jax.random.normal(k, x.shape)
                                     for k, x in zip(keys, leaves, strict=True)])
     moved = {"params": {**params["params"], "actor_log_std": big}}
-    out = policies.apply(moved, state, ENV_PARAMS, config)
+    out = apply(moved, state, ENV_PARAMS, config)
     offset = np.asarray(out.log_std) - config.init_log_std
     assert np.all(np.abs(offset) < STD_OFFSET_BOUND + 1e-6)
     assert np.ptp(offset) > 1e-3

@@ -22,8 +22,16 @@ OSQP = SolverConfig(name="osqp")
 NUM_AUDIT = 400  # instances; the rates below were measured on exactly these (seed 7)
 _solve_one = jax.jit(lambda q, a, b, m: qp.solve_inequality_form(q, a, b, m, OSQP))
 # One program for every hand-built problem of the same shape (a new lambda per test would
-# trace and compile it again).
-_solve_problem = jax.jit(lambda p: qp.solve(p, OSQP))
+# trace and compile it again); its traces are counted for the compile-once test.
+_SOLVE_TRACES = []
+
+
+def _counted_solve(problem):
+    _SOLVE_TRACES.append(1)
+    return qp.solve(problem, OSQP)
+
+
+_solve_problem = jax.jit(_counted_solve)
 
 
 @pytest.fixture(scope="module")
@@ -135,8 +143,9 @@ def _one_row_problem(zeta, h=0.578):
 
 def test_gradient_of_one_active_row_is_exact():
     f = lambda z: qp.solve(_one_row_problem(z), OSQP).u[0]
-    assert float(jax.jit(f)(1.0)) == pytest.approx(0.289, abs=1e-5)
-    assert float(jax.jit(jax.grad(f))(1.0)) == pytest.approx(0.289, abs=1e-4)
+    value, grad = jax.jit(jax.value_and_grad(f))(1.0)  # one program for both
+    assert float(value) == pytest.approx(0.289, abs=1e-5)
+    assert float(grad) == pytest.approx(0.289, abs=1e-4)
 
 
 def _agent_u(theta, p_i, neighbour, obstacle):
@@ -149,9 +158,10 @@ def _agent_u(theta, p_i, neighbour, obstacle):
     return qp.solve(prob, OSQP).u
 
 
-_objective = jax.jit(lambda th, p, nb, ob: jnp.dot(jnp.array([0.7, -0.4]),
-                                                   _agent_u(th, p, nb, ob)))
-_objective_grad = jax.jit(jax.grad(_objective, argnums=(0, 1)))
+# One program gives the objective and its gradient; the finite differences use its value.
+_objective_and_grad = jax.jit(jax.value_and_grad(
+    lambda th, p, nb, ob: jnp.dot(jnp.array([0.7, -0.4]), _agent_u(th, p, nb, ob)),
+    argnums=(0, 1)))
 
 
 @pytest.mark.parametrize("case", range(3))
@@ -161,8 +171,8 @@ def test_gradients_match_finite_differences(case):
     neighbour = jnp.asarray(rng.uniform(-0.9, 0.9, 2) + [0.0, -1.0], jnp.float32)
     obstacle = jnp.asarray([rng.uniform(-0.4, 0.4), -1.2], jnp.float32)
     theta = jnp.asarray([rng.uniform(0.3, 2.0), rng.uniform(0.3, 2.0), 1.2, 1.3], jnp.float32)
-    f = lambda th, p: float(_objective(th, p, neighbour, obstacle))
-    g_theta, g_p = _objective_grad(theta, p_i, neighbour, obstacle)
+    f = lambda th, p: float(_objective_and_grad(th, p, neighbour, obstacle)[0])
+    g_theta, g_p = _objective_and_grad(theta, p_i, neighbour, obstacle)[1]
     step = 1e-3
     for vec, grad, name in ((theta, g_theta, "theta"), (p_i, g_p, "p_i")):
         for k in range(vec.shape[0]):
@@ -193,16 +203,11 @@ def test_masked_rows_are_ignored(seed):
 
 
 def test_osqp_solve_compiles_once():
-    traces = []
-
-    def f(prob):
-        traces.append(1)
-        return qp.solve(prob, OSQP).u
-
-    jf = jax.jit(f)
-    for z in (0.5, 1.0, 2.0):
-        jf(_one_row_problem(z)).block_until_ready()
-    assert len(traces) == 1
+    """Problems of one shape with other numbers reuse the one trace (other tests of this
+    module may have made it first)."""
+    for width in (0.05, 0.3, 2.0):
+        _solve_problem(_strip(width=width)).u.block_until_ready()
+    assert len(_SOLVE_TRACES) == 1
 
 
 @settings(max_examples=25, deadline=None)

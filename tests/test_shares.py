@@ -232,8 +232,10 @@ def test_the_qp_control_is_differentiable_in_the_share_weights():
             theta = policies.OnlineCBF(net, params, SHARE)(jax.random.PRNGKey(0), state)
             return clf_cbf_controls(state, theta, params).u[1, 0]  # agent 1's row is tight
 
-        grad = jax.jit(jax.grad(u1))(net)["params"]["share"]
-        u1 = jax.jit(u1)
+        # One program for the value and the gradient (the finite differences use its value).
+        value_and_grad = jax.jit(jax.value_and_grad(u1))
+        grad = value_and_grad(net)[1]["params"]["share"]
+        u1 = lambda n: value_and_grad(n)[0]  # noqa: E731
         assert float(jnp.abs(grad["g_head"]["bias"]).max()) == 0.0
         kernel = grad["g_head"]["kernel"]
         assert float(jnp.abs(kernel).max()) > 1e-6

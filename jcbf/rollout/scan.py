@@ -123,6 +123,10 @@ def rollout(key: jax.Array, params: env.EnvParams, policy: Policy, num_steps: in
     )
 
 
+# Jitted: run op by op (the rollout CLI, tests) its few hundred small ops cost ~7 s of
+# per-op compiles on a 2-core CPU against ~1 s for the one program; inside a jit or vmap
+# it is inlined as before.
+@jax.jit
 def trajectory_metrics(traj: Trajectory, params: env.EnvParams) -> dict[str, jax.Array]:
     """DESIGN-2 metrics of one (untrimmed) trajectory, with ``unconverged_rate``,
     ``return`` and the failure-cause counts ``cause_<name>`` (:mod:`jcbf.rollout.causes`);
