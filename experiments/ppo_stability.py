@@ -244,6 +244,9 @@ VARIANTS = {
            "antithetic perturbations (sigma 0.002) x 8 common episodes per update, Adam "
            "lr 3e-4", lambda c: dataclasses.replace(c, algo="es", es=dataclasses.replace(
                c.es, learning_rate=3e-4))),
+    "es_sigma02": ("ES's perturbation scale sigma 0.02, not 0.002 (join after es: wider "
+                   "exploration of the head)", lambda c: dataclasses.replace(
+                       c, es=dataclasses.replace(c.es, sigma=0.02))),
     "apg_gamma999": ("APG's discount gamma = 0.999 (its windows and its critic's "
                      "targets), not 0.99", lambda c: dataclasses.replace(
                          c, apg=dataclasses.replace(c.apg, gamma=0.999))),
