@@ -180,3 +180,25 @@ def write_untrained_run(path, scenario, policy_config, *, step, num_envs, seed=5
     checkpoint.save(mngr, step, runner)
     mngr.close()
     return config, jax.device_get(runner.net_params)
+
+
+def train_run(config, scenario, path):
+    """(run folder, final runner, metrics rows) of jcbf.train.train on `config`: the
+    trainers' module fixtures train once and share it."""
+    from jcbf import train
+
+    runner, rows = train.train(config, scenario, path, progress=False)
+    return path, runner, rows
+
+
+def assert_resume_is_bit_identical(config, scenario, runner, path, *, first=2):
+    """Training `first` updates, then resuming to config.updates, ends at `runner` (the
+    straight run's final state) bit for bit."""
+    import dataclasses
+
+    from jcbf import train
+
+    train.train(dataclasses.replace(config, updates=first), scenario, path, progress=False)
+    resumed, _ = train.train(config, scenario, path, resume=True, progress=False)
+    for a, b in zip(jax.tree.leaves(runner), jax.tree.leaves(resumed), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

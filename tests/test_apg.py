@@ -10,9 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import make_scenario, make_state
+from conftest import assert_resume_is_bit_identical, make_scenario, make_state, train_run
 
-from jcbf import train
 from jcbf.cli import train as train_cli
 from jcbf.config import APGConfig, PolicyConfig, SolverConfig, TrainConfig
 from jcbf.model import env, qp
@@ -71,9 +70,7 @@ def _avals(tree):
 
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("apg")
-    runner, rows = train.train(CONFIG, SCENARIO, run_dir, progress=False)
-    return run_dir, runner, rows
+    return train_run(CONFIG, SCENARIO, tmp_path_factory.mktemp("apg"))
 
 
 def test_update_keeps_its_types_and_moves_both_networks(straight):
@@ -100,10 +97,7 @@ def test_update_keeps_its_types_and_moves_both_networks(straight):
 
 def test_resume_is_bit_identical(straight, tmp_path):
     _, runner, rows = straight
-    train.train(dataclasses.replace(CONFIG, updates=2), SCENARIO, tmp_path, progress=False)
-    resumed, _ = train.train(CONFIG, SCENARIO, tmp_path, resume=True, progress=False)
-    for a, b in zip(jax.tree.leaves(runner), jax.tree.leaves(resumed), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert_resume_is_bit_identical(CONFIG, SCENARIO, runner, tmp_path)
     assert checkpoint.available_steps(checkpoint.manager(tmp_path, create=False)) == [2, 4]
     assert rows[-1]["env_steps"] == 4 * APG.num_envs * APG.horizon
 

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import make_scenario
+from conftest import assert_resume_is_bit_identical, make_scenario, train_run
 
 from jcbf import train
 from jcbf.cli import train as train_cli
@@ -82,9 +82,7 @@ def test_config_and_flags():
 
 @pytest.fixture(scope="module")
 def straight(tmp_path_factory):
-    run_dir = tmp_path_factory.mktemp("es")
-    runner, rows = train.train(CONFIG, SCENARIO, run_dir, progress=False)
-    return run_dir, runner, rows
+    return train_run(CONFIG, SCENARIO, tmp_path_factory.mktemp("es"))
 
 
 def test_update_moves_only_the_mean_head(straight):
@@ -108,7 +106,4 @@ def test_update_moves_only_the_mean_head(straight):
 
 def test_resume_is_bit_identical(straight, tmp_path):
     _, runner, _ = straight
-    train.train(dataclasses.replace(CONFIG, updates=2), SCENARIO, tmp_path, progress=False)
-    resumed, _ = train.train(CONFIG, SCENARIO, tmp_path, resume=True, progress=False)
-    for a, b in zip(jax.tree.leaves(runner), jax.tree.leaves(resumed), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert_resume_is_bit_identical(CONFIG, SCENARIO, runner, tmp_path)
