@@ -39,19 +39,26 @@ def capped(scenario, k_a, k_o, backend="dense", **config):
         qp_agent_rows=k_a, qp_obstacle_rows=k_o, neighbour_backend=backend, **config))
 
 
+_reset = jax.jit(env.reset)  # op by op, a first reset costs ~2.5 s of per-op compiles
+
+
 def state_of(params, velocities=None):
-    state = env.reset(jax.random.PRNGKey(0), params)
+    state = _reset(jax.random.PRNGKey(0), params)
     if velocities is not None:
         state = state.replace(velocities=jnp.asarray(velocities, jnp.float32))
     return state
 
 
+# One jitted function for every call (a lambda per call would trace and lower again):
+# it compiles once per params' static layout (the table sizes) and shapes.
+_controls = jax.jit(lambda s, t, p: controller.clf_cbf_controls(s, t, p, None,
+                                                                 env_tables(s, p)))
+
+
 def controls(params, state, theta=THETA):
     """The controls of `state`, with the step's tables when params are capped (what
     jcbf.rollout.step.policy_step passes)."""
-    n = params.num_agents
-    return jax.jit(lambda s, t, p: controller.clf_cbf_controls(s, t, p, None, env_tables(s, p)))(
-        state, jnp.broadcast_to(theta, (n, 4)), params)
+    return _controls(state, jnp.broadcast_to(theta, (params.num_agents, 4)), params)
 
 
 # Agent 0 at the origin heading east; neighbours at 0.5 (north), 0.7 (north-east) and
@@ -81,7 +88,7 @@ def test_capped_rows_equal_all_rows_when_nothing_is_dropped():
     n, m = scenario.num_agents, scenario.num_obstacles
     base = env.make_env_params(scenario)
     forced = base.replace(tables=TableSpec(agent_rows=n - 1, obstacle_rows=m))
-    state = env.reset(jax.random.PRNGKey(3), base)
+    state = _reset(jax.random.PRNGKey(3), base)
     theta = jnp.broadcast_to(THETA, (n, 4))
     problems = jax.jit(lambda s, t, p: controller.agent_problems(s, t, p, None,
                                                                    env_tables(s, p)))
@@ -113,6 +120,7 @@ def test_capped_decentralisation(backend):
     policy = OnlineCBF(net, params, PolicyConfig(hidden=8))
     base = state_of(params)
 
+    @jax.jit  # one program for the four states (run op by op, the GNN costs ~10 s)
     def agent0(state):
         tables = step_tables(state, params)
         theta = policy(jax.random.PRNGKey(0), state, tables=tables)
@@ -243,7 +251,7 @@ def test_unperturbed_layouts_reset_to_their_base():
     scenario = random_scenario(16, 2, 0)
     params = env.make_env_params(scenario)
     assert not params.perturbed
-    state = env.reset(jax.random.PRNGKey(9), params)
+    state = _reset(jax.random.PRNGKey(9), params)
     np.testing.assert_array_equal(state.positions, np.asarray(scenario.starts, np.float32))
     assert env.make_env_params(get_scenario("poc")).perturbed
 
