@@ -247,6 +247,10 @@ VARIANTS = {
     "es_sigma02": ("ES's perturbation scale sigma 0.02, not 0.002 (join after es: wider "
                    "exploration of the head)", lambda c: dataclasses.replace(
                        c, es=dataclasses.replace(c.es, sigma=0.02))),
+    "es_geodesic": ("ES's fitness measures the distance still to go around the obstacles "
+                    "(--es-distance geodesic; join after es), not the straight line",
+                    lambda c: dataclasses.replace(c, es=dataclasses.replace(
+                        c.es, distance="geodesic"))),
     "apg_gamma999": ("APG's discount gamma = 0.999 (its windows and its critic's "
                      "targets), not 0.99", lambda c: dataclasses.replace(
                          c, apg=dataclasses.replace(c.apg, gamma=0.999))),

@@ -520,6 +520,10 @@ class APGConfig:
             _check_number(name, getattr(self, name), 0.0, inclusive=False)
 
 
+# How the ES fitness measures the distance still to go (ESConfig.distance).
+ES_DISTANCES = ("straight", "geodesic")
+
+
 @dataclasses.dataclass(frozen=True)
 class ESConfig:
     """Evolution strategies on the deployed controller (jcbf.train.es): antithetic
@@ -532,7 +536,10 @@ class ESConfig:
     episodes every perturbation plays (common to all, with fresh layouts each update);
     sigma: the perturbations' std, in parameter units; learning_rate: Adam's;
     collision_weight: the fitness cost of an episode with a deep collision; horizon:
-    steps per episode (None: the scenario's max_steps, resolved when training starts).
+    steps per episode (None: the scenario's max_steps, resolved when training starts);
+    distance: how the fitness measures the distance still to go, "straight" (the line to
+    the goal) or "geodesic" (around the obstacles, :mod:`jcbf.rollout.geodesic`, on a
+    geodesic_grid x geodesic_grid grid: a detour out of a trap scores as progress).
     """
 
     population: int = 16
@@ -541,6 +548,8 @@ class ESConfig:
     learning_rate: float = 1e-3
     collision_weight: float = 1.0
     horizon: int | None = None
+    distance: str = "straight"
+    geodesic_grid: int = 128
 
     def __post_init__(self):
         check_int("population", self.population, 2)
@@ -553,6 +562,10 @@ class ESConfig:
         for name in ("sigma", "learning_rate"):
             _check_number(name, getattr(self, name), 0.0, inclusive=False)
         _check_number("collision_weight", self.collision_weight, 0.0)
+        if self.distance not in ES_DISTANCES:
+            raise InputError.for_field("distance", f"must be one of {ES_DISTANCES}, "
+                                       f"got {self.distance!r}")
+        check_int("geodesic_grid", self.geodesic_grid, 8)
 
 
 # The named checkpoints TrainConfig.init_step accepts besides a step number.

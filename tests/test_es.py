@@ -78,6 +78,50 @@ def test_config_and_flags():
     assert config.es == ESConfig(population=8, episodes=3, sigma=0.01, learning_rate=1e-4)
     assert config.ppo == TrainConfig().ppo and config.num_envs == 24
     assert train_cli.main(["--scenario", "poc", "--out", "x", "--population", "8"]) == 2
+    args = parser.parse_args(["--scenario", "poc", "--out", "x", "--algo", "es",
+                              "--es-distance", "geodesic", "--es-geodesic-grid", "32"])
+    config = train_cli.config_from_args(args, TrainConfig())
+    assert (config.es.distance, config.es.geodesic_grid) == ("geodesic", 32)
+    with pytest.raises(InputError, match="^distance "):
+        ESConfig(distance="manhattan")
+    with pytest.raises(InputError, match="geodesic_grid"):
+        ESConfig(geodesic_grid=4)
+
+
+def test_geodesic_remaining_is_the_ratio_of_the_paths_around_the_disk():
+    """One agent pressed against a disk between it and its goal, then a step sideways and
+    a little back: the straight-line remaining grows, the geodesic one shrinks, by the
+    exact tangent-arc-tangent lengths (tests/test_geodesic.py)."""
+    from test_geodesic import around_disk
+
+    pressed, aside, goal = [0.0, 0.7], [0.45, 0.75], [0.0, -2.0]
+    scenario = make_scenario([pressed], [goal], [[0.0, 0.0]], perturb=0.0)
+    params = env.make_env_params(scenario)
+    starts, goals = jnp.array([pressed]), jnp.array([goal])
+    obstacles = jnp.asarray(scenario.obstacles, jnp.float32)
+    fields = es.geodesic_fields(starts, goals, obstacles, params, 96)
+    got = float(es.geodesic_remaining(fields, starts, jnp.array([aside]), goals, params))
+    exact = around_disk(aside, goal, (0.0, 0.0), 0.65) / around_disk(pressed, goal,
+                                                                       (0.0, 0.0), 0.65)
+    assert exact < 1.0 and abs(got - exact) < 0.03
+    np.testing.assert_allclose(float(es.geodesic_remaining(fields, starts, starts, goals,
+                                                           params)), 1.0, rtol=1e-6)
+
+
+def test_geodesic_fitness_is_the_straight_one_where_nothing_is_in_the_way(straight):
+    """The swap's agents meet each other, not the obstacle (1.4 m off their line): the
+    first update's geodesic remaining (the same episodes: same start and key) is the
+    straight-line one, to the grid's error."""
+    _, _, rows = straight
+    params = env.training_env_params(SCENARIO, CONFIG.controller)
+    config = dataclasses.replace(es.resolve_horizon(ES, params), distance="geodesic",
+                                 geodesic_grid=48)
+    start = train.build_runner(dataclasses.replace(CONFIG, es=config), params)
+    update, _ = es.compile_es_update(start, params, config, CONFIG.policy)
+    _, metrics = update(start, params)
+    assert 0.0 < rows[0]["remaining"] < 1.0
+    assert abs(float(metrics["remaining"]) - rows[0]["remaining"]) < 0.05
+    assert float(metrics["success"]) == rows[0]["success"]  # the same episodes
 
 
 @pytest.fixture(scope="module")

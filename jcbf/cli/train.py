@@ -13,7 +13,8 @@ analytic policy gradients through the environment and the QP (``--algo apg``).
         [--truncation bootstrap|cut] [--neighbour-model velocity|reciprocal] \
         [--collision-penalty C] [--paper-features] [--no-progress] [--resume] [--distributed] \
         [--aggregation sum|mean|attention] [--algo ppo|apg|es] [--horizon H] \
-        [--population P --es-episodes K --es-sigma S]  (with --algo es) \
+        [--population P --es-episodes K --es-sigma S] \
+        [--es-distance straight|geodesic] [--es-geodesic-grid G]  (with --algo es) \
         [--gamma G] [--ent-coef C] [--completion-bonus B] [--unfinished-cost C] \
         [--value-clip on|off] [--value-norm on|off] [--critic-max-grad-norm G] \
         [--critic-learning-rate LR] [--target-kl KL] [--lr-decay-updates U] \
@@ -58,6 +59,7 @@ from jcbf.common.validate import check_number
 from jcbf.config import (
     AGGREGATIONS,
     ALGOS,
+    ES_DISTANCES,
     NEIGHBOUR_MODELS,
     OBJECTIVES,
     SOLVERS,
@@ -75,7 +77,8 @@ from jcbf.train.runner import resolve_init_step
 
 # Library fields whose flag is not simply --field-name.
 FLAGS = {"bootstrap_truncation": "--truncation", "clip_value": "--value-clip",
-         "outputs": "--policy-outputs", "episodes": "--es-episodes", "sigma": "--es-sigma"}
+         "outputs": "--policy-outputs", "episodes": "--es-episodes", "sigma": "--es-sigma",
+         "distance": "--es-distance", "geodesic_grid": "--es-geodesic-grid"}
 # --truncation's choices -> PPOConfig.bootstrap_truncation.
 TRUNCATIONS = {"bootstrap": True, "cut": False}
 
@@ -215,6 +218,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--es-sigma", type=float,
                         help=f"ES: perturbation std in parameter units (default "
                              f"{base.es.sigma:g})")
+    parser.add_argument("--es-distance", choices=ES_DISTANCES,
+                        help="ES: the fitness' distance still to go, the straight line or "
+                             f"around the obstacles (default {base.es.distance})")
+    parser.add_argument("--es-geodesic-grid", type=int,
+                        help=f"ES: nodes per side of the geodesic grid (default "
+                             f"{base.es.geodesic_grid})")
     parser.add_argument("--init-from", metavar="RUN",
                         help="fine-tune: start from the network of this run folder's "
                              "checkpoint --init-step (same policy flags; fresh optimisers "
@@ -334,7 +343,8 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
     if algo == "es" and "learning_rate" in ppo_kw:
         es_kw["learning_rate"] = ppo_kw.pop("learning_rate")
     for flag, field in (("population", "population"), ("es_episodes", "episodes"),
-                        ("es_sigma", "sigma")):
+                        ("es_sigma", "sigma"), ("es_distance", "distance"),
+                        ("es_geodesic_grid", "geodesic_grid")):
         if getattr(args, flag) is not None:
             if algo != "es":
                 raise InputError(f"--{flag.replace('_', '-')} is an ES setting; use it "

@@ -5,7 +5,8 @@
 * :mod:`~jcbf.rollout.runner`: the one batched runner (seeds x policies in one call);
 * :mod:`~jcbf.rollout.metrics`: DESIGN-2 metrics from raw trajectories;
 * :mod:`~jcbf.rollout.records`: rollout files (validation, atomic writes);
-* :mod:`~jcbf.rollout.safety`: post-hoc classification of collisions.
+* :mod:`~jcbf.rollout.safety`: post-hoc classification of collisions;
+* :mod:`~jcbf.rollout.geodesic`: the distance to the goal around the obstacles.
 """
 
 from jcbf.rollout.runner import (

@@ -9,11 +9,14 @@ from jcbf.train.es.update import (
     compiled_es_update,
     es_update,
     fitness,
+    geodesic_fields,
+    geodesic_remaining,
     init_es_runner,
     resolve_horizon,
 )
 
 __all__ = [
     "PERTURBED", "ascent_direction", "centred_ranks", "compile_es_update",
-    "compiled_es_update", "es_update", "fitness", "init_es_runner", "resolve_horizon",
+    "compiled_es_update", "es_update", "fitness", "geodesic_fields", "geodesic_remaining",
+    "init_es_runner", "resolve_horizon",
 ]

@@ -37,6 +37,7 @@ from jax.flatten_util import ravel_pytree
 from jcbf import policies as policy
 from jcbf.config import ESConfig, PolicyConfig
 from jcbf.model import env
+from jcbf.rollout import geodesic
 from jcbf.rollout.runner import episodes
 from jcbf.train.compile import compile_cached
 from jcbf.train.episodes import zero_stats
@@ -65,6 +66,27 @@ def remaining(traj, env_params: env.EnvParams):
     start = jnp.linalg.norm(traj.positions[0] - traj.goals, axis=-1)
     end = jnp.linalg.norm(traj.positions[-1] - traj.goals, axis=-1)
     fraction = end / jnp.maximum(start, 1e-6)
+    mask = env_params.agent_mask
+    return jnp.sum(jnp.where(mask, fraction, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
+
+
+def geodesic_fields(starts, goals, obstacles, env_params: env.EnvParams, size: int):
+    """Each agent's geodesic distance field to its goal (:mod:`jcbf.rollout.geodesic`)
+    for one layout: starts and goals [N, 2], obstacles [M, 2] -> a DistanceField with
+    values [N, size, size], the agent's radius as the clearance, over the box of the
+    layout."""
+    lower, upper = geodesic.layout_box(jnp.concatenate([starts, goals]), obstacles,
+                                       env_params.obstacle_radii, env_params.obstacle_mask)
+    return jax.vmap(lambda goal, radius: geodesic.distance_field(
+        goal, obstacles, env_params.obstacle_radii, env_params.obstacle_mask, radius,
+        lower, upper, size=size))(goals, env_params.agent_radii)
+
+
+def geodesic_remaining(fields, starts, ends, goals, env_params: env.EnvParams):
+    """:func:`remaining` with geodesic distances: the real agents' mean distance to the
+    goal around the obstacles at the end [N, 2] over that at the start [N, 2], []."""
+    along = jax.vmap(geodesic.geodesic_distance)
+    fraction = along(fields, ends, goals) / jnp.maximum(along(fields, starts, goals), 1e-6)
     mask = env_params.agent_mask
     return jnp.sum(jnp.where(mask, fraction, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
 
@@ -132,9 +154,20 @@ def es_update(runner: RunnerState, env_params: env.EnvParams, config: ESConfig,
         net = with_mean_head(runner.net_params, unravel(flat + config.sigma * direction))
         member = policy.OnlineCBF(net, env_params, policy_config, deterministic=True)
         traj, metrics = episodes(keys, env_params, member, config.horizon)  # [K]
-        return {**metrics, "remaining": jax.vmap(lambda t: remaining(t, env_params))(traj)}
+        metrics = {**metrics, "remaining": jax.vmap(lambda t: remaining(t, env_params))(traj)}
+        return metrics, (traj.positions[:, 0], traj.positions[:, -1], traj.goals,
+                         traj.obstacles)
 
-    metrics = jax.vmap(play)(directions)  # [P, K]
+    metrics, (starts, ends, goals, obstacles) = jax.vmap(play)(directions)  # [P, K, ...]
+    if config.distance == "geodesic":
+        # Every member plays the same K layouts (the same reset keys): one field per
+        # episode and agent, from the first member's layouts, serves all P.
+        fields = jax.vmap(lambda s, g, o: geodesic_fields(s, g, o, env_params,
+                                                          config.geodesic_grid))(
+            starts[0], goals[0], obstacles[0])
+        per_episode = jax.vmap(lambda f, s, e, g: geodesic_remaining(f, s, e, g, env_params))
+        metrics["remaining"] = jax.vmap(per_episode, in_axes=(None, 0, 0, 0))(
+            fields, starts, ends, goals)
     scores = jnp.mean(fitness(metrics, config.collision_weight), axis=1)  # [P]
     ascent = unravel(ascent_direction(scores, directions, config.sigma))
     # Adam minimises: the descent direction is -ascent.
