@@ -247,6 +247,10 @@ VARIANTS = {
     "es_sigma02": ("ES's perturbation scale sigma 0.02, not 0.002 (join after es: wider "
                    "exploration of the head)", lambda c: dataclasses.replace(
                        c, es=dataclasses.replace(c.es, sigma=0.02))),
+    "es_lr3e3": ("ES's Adam learning rate 3e-3, not es's 3e-4 (join after es: a head that "
+                 "must move far, such as an offset out of a trap)",
+                 lambda c: dataclasses.replace(c, es=dataclasses.replace(
+                     c.es, learning_rate=3e-3))),
     "es_geodesic": ("ES's fitness measures the distance still to go around the obstacles "
                     "(--es-distance geodesic; join after es), not the straight line",
                     lambda c: dataclasses.replace(c, es=dataclasses.replace(

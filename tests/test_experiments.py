@@ -625,7 +625,7 @@ def test_stability_variants_change_only_their_levers():
                 "penalty50": ["controller.collision_penalty"], "apg_lr1e4": [], "apg_gamma999": [],
                 "anchor": ["ppo.anchor_coef"], "anchor10": ["ppo.anchor_coef"],
                 "rollback": ["ppo.rollback_margin"], "es": [], "es_sigma02": [],
-                "es_geodesic": []}
+                "es_geodesic": [], "es_lr3e3": []}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
@@ -654,6 +654,8 @@ def test_stability_variants_change_only_their_levers():
     assert (wide.algo, wide.es.sigma, wide.es.learning_rate) == ("es", 0.02, 3e-4)
     around = stability.variant("es+es_geodesic")[1](base).es
     assert (around.distance, around.sigma) == ("geodesic", base.es.sigma)
+    fast = stability.variant("es+es_lr3e3")[1](base).es
+    assert (fast.learning_rate, fast.sigma) == (3e-3, base.es.sigma)
     # The anchor options need the loop's selection on the 20 search seeds.
     kept = stability.variant("anchor+rollback")[1](base)
     assert (kept.select_episodes, kept.ppo.anchor_coef, kept.ppo.rollback_margin) == (
