@@ -60,14 +60,19 @@ def with_mean_head(net_params, head: dict):
     return {**net_params, "params": {**net_params["params"], **head}}
 
 
+def _mean_fraction(end, start, env_params: env.EnvParams):
+    """The real agents' mean of end / start distances [N], []."""
+    fraction = end / jnp.maximum(start, 1e-6)
+    mask = env_params.agent_mask
+    return jnp.sum(jnp.where(mask, fraction, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
+
+
 def remaining(traj, env_params: env.EnvParams):
     """The real agents' mean distance to the goal at the episode's end over the distance
     at its start, [] (0: all arrived, 1: no progress)."""
     start = jnp.linalg.norm(traj.positions[0] - traj.goals, axis=-1)
     end = jnp.linalg.norm(traj.positions[-1] - traj.goals, axis=-1)
-    fraction = end / jnp.maximum(start, 1e-6)
-    mask = env_params.agent_mask
-    return jnp.sum(jnp.where(mask, fraction, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
+    return _mean_fraction(end, start, env_params)
 
 
 def geodesic_fields(starts, goals, obstacles, env_params: env.EnvParams, size: int):
@@ -86,9 +91,8 @@ def geodesic_remaining(fields, starts, ends, goals, env_params: env.EnvParams):
     """:func:`remaining` with geodesic distances: the real agents' mean distance to the
     goal around the obstacles at the end [N, 2] over that at the start [N, 2], []."""
     along = jax.vmap(geodesic.geodesic_distance)
-    fraction = along(fields, ends, goals) / jnp.maximum(along(fields, starts, goals), 1e-6)
-    mask = env_params.agent_mask
-    return jnp.sum(jnp.where(mask, fraction, 0.0)) / jnp.maximum(jnp.sum(mask), 1)
+    return _mean_fraction(along(fields, ends, goals), along(fields, starts, goals),
+                          env_params)
 
 
 def fitness(metrics: dict, collision_weight: float):
