@@ -237,6 +237,10 @@ VARIANTS = {
     "target4": ("a learned CLF-target offset, |w| <= 4 m (--target-max 4: more than the "
                 "trap's distance to its goal, so the CLF may point the agent anywhere)",
                 lambda c: _add_output(c, "target", target_max=4.0)),
+    "fade1": ("the CLF-target offset switched off within 1 m of the goal, fully on from 2 m "
+              "(--target-fade 1; join after a target variant)",
+              lambda c: dataclasses.replace(c, controller=dataclasses.replace(
+                  c.controller, target_fade=1.0))),
     "apg": ("APG (--algo apg) in place of PPO, its defaults (256 envs x H = 32)",
             lambda c: dataclasses.replace(c, algo="apg")),
     "apg_lr1e4": ("APG (--algo apg) with the actor's learning rate 1e-4, not 1e-3 (a "

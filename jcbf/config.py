@@ -105,6 +105,12 @@ class ControllerConfig:
     # from every agent's reward on every step it starts away from its goal.
     completion_bonus: float = 0.0
     unfinished_cost: float = 0.0
+    # Where a learned CLF-target offset w_i (PolicyConfig.outputs "target", issue 26) is
+    # switched off: the CLF row steers to d_i + f w_i with f = clip(|p_i - d_i| / r - 1,
+    # 0, 1), r = target_fade metres, so within r of its goal an agent's CLF row is the
+    # paper's, whatever the network outputs, and the offset ramps in fully by 2 r.
+    # 0 (the default): f = 1 everywhere (the offset as output).
+    target_fade: float = 0.0
     # Tie-breaking (issue 24): every robot draws a priority in [0, 1) at reset and
     # broadcasts it with its state, as the paper's communication model allows; a policy
     # with PolicyConfig.priority_input sees prio_j - prio_i on each neighbour's edge.
@@ -146,7 +152,8 @@ class ControllerConfig:
             raise InputError.for_field(
                 "neighbour_model",
                 f"must be one of {NEIGHBOUR_MODELS}, got {self.neighbour_model!r}")
-        for name in ("collision_penalty", "completion_bonus", "unfinished_cost"):
+        for name in ("collision_penalty", "completion_bonus", "unfinished_cost",
+                     "target_fade"):
             _check_number(name, getattr(self, name), 0.0)
         if not isinstance(self.draw_priorities, bool):
             raise InputError.for_field("draw_priorities",

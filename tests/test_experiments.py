@@ -619,6 +619,7 @@ def test_stability_variants_change_only_their_levers():
                 "target": ["policy.outputs"], "apg": [],
                 "target2": ["policy.outputs", "policy.target_max"],
                 "target4": ["policy.outputs", "policy.target_max"],
+                "fade1": ["controller.target_fade"],
                 "reciprocal": ["controller.neighbour_model"], "gamma995": ["ppo.gamma"],
                 "hold50": ["ppo.noise_hold"], "hold500": ["ppo.noise_hold"],
                 "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"],

@@ -29,7 +29,7 @@ from jcbf.common.errors import InputError
 from jcbf.config import PolicyConfig
 from jcbf.model import env, qp
 from jcbf.model.cbf_params import CBFParams, OutputField
-from jcbf.model.controller import agent_problems, clf_cbf_controls, own_targets
+from jcbf.model.controller import agent_problems, clf_cbf_controls, faded_offsets, own_targets
 from jcbf.policies.outputs import bounded_offset
 from jcbf.robot import RobotController
 
@@ -92,13 +92,56 @@ def test_an_offset_moves_the_clf_target_and_nothing_else():
     reference = controls(moved, THETA, PARAMS)
     np.testing.assert_allclose(steered.u, reference.u, rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(steered.status, reference.status)
-    np.testing.assert_allclose(own_targets(state, _with(w)), moved.goals)
+    np.testing.assert_allclose(own_targets(state, _with(w), PARAMS), moved.goals)
     with_w, without = agent_problems(state, _with(w), PARAMS), agent_problems(state, THETA,
                                                                             PARAMS)
     for name in ("cbf_g", "cbf_h", "cbf_mask", "u_max", "xi"):
         np.testing.assert_array_equal(getattr(with_w, name), getattr(without, name))
     assert not np.allclose(with_w.clf_a, without.clf_a)
     assert not np.allclose(steered.u, controls(state, THETA, PARAMS).u)
+
+
+@settings(max_examples=40, deadline=None)
+@given(w=st.lists(st.floats(-4.0, 4.0, allow_nan=False, width=32), min_size=2, max_size=2),
+       x=st.lists(st.floats(-10.0, 10.0, allow_nan=False, width=32), min_size=2,
+                  max_size=2))
+def test_no_fade_keeps_the_offset_bit_for_bit(w, x):
+    w, x = np.asarray(w, np.float32), np.asarray(x, np.float32)
+    assert np.array_equal(np.asarray(faded_offsets(w, x, jnp.float32(0.0))), w)
+
+
+def test_the_fade_by_hand():
+    """r = 0.5 m: f = 0 within r of the goal, 0.5 at 0.75 m, 1 from 2 r = 1 m on, the
+    same in every direction; its gradient in p - d is finite at the goal itself."""
+    w = jnp.asarray([0.4, -0.2], jnp.float32)
+    for distance, f in ((0.0, 0.0), (0.3, 0.0), (0.5, 0.0), (0.75, 0.5), (1.0, 1.0),
+                        (3.0, 1.0)):
+        for angle in (0.0, 2.0):
+            x = distance * jnp.asarray([np.cos(angle), np.sin(angle)], jnp.float32)
+            np.testing.assert_allclose(faded_offsets(w, x, jnp.float32(0.5)), f * w,
+                                       atol=1e-6)
+    grad = jax.grad(lambda x: jnp.sum(faded_offsets(w, x, jnp.float32(0.5))))(
+        jnp.zeros(2, jnp.float32))
+    assert np.all(np.isfinite(grad))
+
+
+def test_near_its_goal_an_agent_steers_to_its_goal_whatever_the_offset():
+    """With target_fade r, an agent within r of its goal gets the controls it gets with
+    no offset at all, bit for bit, under large offsets; an agent far from its goal is
+    still steered (its target is d + w, the first test's state)."""
+    faded = PARAMS.replace(target_fade=jnp.float32(0.5))
+    goals = np.asarray(GOALS, np.float32)
+    state = _state(positions=((-1.0, -1.0), tuple(goals[1] + [0.3, -0.2]), (0.0, 1.5)))
+    w = np.asarray([[0.0, 0.3], [-0.4, 0.4], [0.35, -0.1]], np.float32)
+    steered = controls(state, _with(w), faded)
+    plain = controls(state, THETA, faded)
+    np.testing.assert_array_equal(steered.u[1], plain.u[1])
+    np.testing.assert_array_equal(own_targets(state, _with(w), faded)[1], goals[1])
+    moved = controls(_state(positions=tuple(map(tuple, np.asarray(state.positions))),
+                            goals=goals + w * np.asarray([[1.0], [0.0], [1.0]])),
+                     THETA, faded)
+    np.testing.assert_allclose(steered.u[0], moved.u[0], rtol=1e-6, atol=1e-7)
+    assert not np.allclose(steered.u[0], plain.u[0])
 
 
 @settings(max_examples=30, deadline=None)
@@ -251,3 +294,9 @@ def test_episode_record_carries_the_clf_target():
     assert np.all(np.linalg.norm(offsets, axis=-1) <= 0.4 + 1e-6)
     np.testing.assert_allclose(offsets, np.asarray(traj.outputs["clf_offsets"])[:5, :3],
                                atol=1e-6)
+    # With a fade the record holds the point the CLF row used: the goal within r of it.
+    near = PARAMS.replace(target_fade=jnp.float32(10.0))
+    traj = jax.jit(rollout, static_argnums=3)(jax.random.PRNGKey(0), near, policy, 5)
+    record = to_record(traj, near)
+    np.testing.assert_array_equal(record["clf_targets"],
+                                  np.broadcast_to(record["goals"], (5, 3, 2)))

@@ -147,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--target-max", type=float,
                         help="bound of the learned CLF-target offset in metres (default "
                              f"{base.policy.target_max:g})")
+    parser.add_argument("--target-fade", type=float,
+                        help="within this many metres of its goal the learned CLF-target "
+                             "offset is off (ramping in fully by twice that; default 0: "
+                             "never faded)")
     levers = parser.add_argument_group(
         "PPO training levers (README, Training; each default keeps the paper's trainer)")
     levers.add_argument("--gamma", type=float, help=f"discount (default {ppo.gamma})")
@@ -258,7 +262,8 @@ _FLAG_FIELDS = {  # flag -> (dest, how to place it in a TrainConfig)
     "--final-log-std": ("final_log_std", "ppo"),
 }
 # Flags that set a ControllerConfig field of the same name.
-_CONTROLLER_FLAGS = ("collision_penalty", "completion_bonus", "unfinished_cost")
+_CONTROLLER_FLAGS = ("collision_penalty", "completion_bonus", "unfinished_cost",
+                     "target_fade")
 ON_OFF = {"on": True, "off": False}
 
 

@@ -63,12 +63,36 @@ def own_radii(params, cbf_params: CBFParams) -> jax.Array:
     return params.agent_radii if margin is None else params.agent_radii + margin
 
 
-def own_targets(state, cbf_params: CBFParams) -> jax.Array:
+def own_targets(state, cbf_params: CBFParams, params) -> jax.Array:
     """[N, 2] m: the point each agent's CLF row steers to: its goal d_i, plus the offset
-    w_i its policy output (``extras["clf_offsets"]`` [N, 2], issue 26) if any. The CBF
-    rows, reaching, rewards and metrics keep the true goal."""
+    w_i its policy output (``extras["clf_offsets"]`` [N, 2], issue 26) if any, faded out
+    near the goal (:func:`faded_offsets`, ControllerConfig.target_fade). The CBF rows,
+    reaching, rewards and metrics keep the true goal."""
     offsets = cbf_params.extras.get("clf_offsets")
-    return state.goals if offsets is None else state.goals + offsets
+    if offsets is None:
+        return state.goals
+    return state.goals + faded_offsets(offsets, state.positions - state.goals,
+                                       params.target_fade)
+
+
+def faded_offsets(offsets: jax.Array, from_goal: jax.Array, fade: jax.Array) -> jax.Array:
+    """The CLF-target offsets [..., 2] m the controller applies: ``f w`` with
+    ``f = clip(|p - d| / r - 1, 0, 1)``, r = `fade` m (scalar), from_goal = p - d [..., 2] m.
+
+    Within r of its goal an agent's target is its goal exactly (f = 0), so its CLF row is
+    the paper's whatever the network outputs; the offset ramps in linearly to f = 1 at
+    2 r (continuous, Lipschitz 1 / r in the distance). fade = 0: f = 1, the offsets as
+    given, bit for bit.
+
+    Why not a fade that keeps the goal the target's only fixed point everywhere, such as
+    f = min(1, |p - d| / r) with r > w_max: that puts every target strictly closer to the
+    goal than the agent, so the nominal control never increases the distance to the
+    goal and the static-trap theorem (docs/failures) holds again: such a head could not
+    free a trapped agent. Freeing one needs targets farther from the goal than the agent,
+    i.e. the network must be allowed a fixed point away from the goal there."""
+    distance = safe_norm(from_goal)[..., None]  # a finite gradient at the goal itself
+    ramp = jnp.clip(distance / jnp.where(fade > 0, fade, 1.0) - 1.0, 0.0, 1.0)
+    return offsets * jnp.where(fade > 0, ramp, 1.0)
 
 
 def own_shares(cbf_params: CBFParams) -> jax.Array | None:
@@ -112,7 +136,7 @@ def agent_problems(state, cbf_params: CBFParams | jax.Array, params,
     )
     shares = own_shares(cbf_params)
     return jax.vmap(build, in_axes=(0, 0, 0, 0, 0, 0, None if shares is None else 0))(
-        p, own_targets(state, cbf_params), own_radii(params, cbf_params), agent_nbr,
+        p, own_targets(state, cbf_params, params), own_radii(params, cbf_params), agent_nbr,
         obstacle_nbr, cbf_params,
         params.agent_barrier_share if shares is None else shares)
 
@@ -134,7 +158,7 @@ def _capped_problems(state, cbf_params, params, tables: StepTables) -> qp.CLFCBF
         xi=params.xi, velocity_weight=params.neighbour_velocity_weight,
         barrier_share=params.agent_barrier_share,
     )
-    return jax.vmap(build)(p, own_targets(state, cbf_params), own_radii(params, cbf_params),
+    return jax.vmap(build)(p, own_targets(state, cbf_params, params), own_radii(params, cbf_params),
                            agent_idx, agent_ok, obstacle_idx, obstacle_ok, cbf_params)
 
 
@@ -160,8 +184,9 @@ def dropped_row_violations(state, cbf_params: CBFParams | jax.Array, params, tab
         excess = (rows.cbf_g @ u_i - rows.cbf_h) / jnp.maximum(safe_norm(rows.cbf_g), 1e-12)
         return jnp.any(rows.cbf_mask & (excess > CERTIFICATE_TOLERANCE * rho))
 
-    return jax.vmap(violated)(p, own_targets(state, cbf_params), own_radii(params, cbf_params),
-                              ca.idx, drop_a, co.idx, drop_o, cbf_params, u)
+    return jax.vmap(violated)(p, own_targets(state, cbf_params, params),
+                              own_radii(params, cbf_params), ca.idx, drop_a, co.idx, drop_o,
+                              cbf_params, u)
 
 
 def _sensed_problems(state, cbf_params, params, sensed: perception.Sensed) -> qp.CLFCBFQP:
@@ -191,7 +216,7 @@ def _sensed_problems(state, cbf_params, params, sensed: perception.Sensed) -> qp
             xi=params.xi, velocity_weight=weight, barrier_share=share,
         )
 
-    return jax.vmap(build)(own, state.positions, own_targets(state, cbf_params),
+    return jax.vmap(build)(own, state.positions, own_targets(state, cbf_params, params),
                            own_radii(params, cbf_params),
                            sensed.positions, sensed.velocities, sensed.obstacles,
                            sensed.velocity_known, cbf_params, shares)

@@ -69,6 +69,7 @@ class EnvParams:
     collision_penalty: jax.Array
     completion_bonus: jax.Array
     unfinished_cost: jax.Array
+    target_fade: jax.Array
     neighbour_velocity_weight: jax.Array
     agent_barrier_share: jax.Array
     num_agents: int = struct.field(pytree_node=False, default=0)
@@ -137,6 +138,7 @@ def make_env_params(scenario: Scenario, config: ControllerConfig = ControllerCon
         beta=f32(config.beta), collision_penalty=f32(config.collision_penalty),
         completion_bonus=f32(config.completion_bonus),
         unfinished_cost=f32(config.unfinished_cost),
+        target_fade=f32(config.target_fade),
         # The neighbour model as two weights of the agent rows (see jcbf.model.cbf.agent_qp).
         neighbour_velocity_weight=f32(1.0 if config.neighbour_model == "velocity" else 0.0),
         agent_barrier_share=f32(1.0 if config.neighbour_model == "velocity" else 0.5),

@@ -18,6 +18,7 @@ from flax import struct
 
 from jcbf.model import env, qp
 from jcbf.model import perception as perception_model
+from jcbf.model.controller import faded_offsets
 from jcbf.rollout import causes, metrics
 from jcbf.rollout.step import policy_step
 
@@ -198,8 +199,10 @@ def to_record(traj: Trajectory, params: env.EnvParams) -> dict[str, np.ndarray]:
            if key != "clf_offsets"},
     }
     if "clf_offsets" in traj.outputs:  # DESIGN 4 records the point the CLF row used
-        record["clf_targets"] = (a(traj.goals)[None, :n]
-                                 + a(traj.outputs["clf_offsets"])[:t, :n])
+        goals = a(traj.goals)[None, :n]
+        record["clf_targets"] = goals + a(faded_offsets(
+            traj.outputs["clf_offsets"][:t, :n], traj.positions[:t, :n] - goals,
+            params.target_fade))
     return record
 
 
