@@ -74,8 +74,11 @@ def mean_std(values) -> str:
 def scenario_rows(names, num_seeds, quick):
     search, test = split_seeds(num_seeds)
     rows, results = [], {}
-    for name in names:
-        scenario = get_scenario(name)
+    for given in names:
+        # A layout file (experiments/layouts/*.json) by path, named by its stem.
+        scenario = (get_scenario(path=given) if given.endswith(".json")
+                    else get_scenario(given))
+        name = Path(given).stem if given.endswith(".json") else given
         params = env.make_env_params(scenario, max_steps=20 if quick else None)
         start = time.perf_counter()
         grid = orca.search_grid(float(params.sigma))[: 2 if quick else None]
