@@ -61,6 +61,27 @@ AGENT_RADIUS = 0.15
 OBSTACLE_RADIUS = 0.5
 
 
+def optimised_jit(fun):
+    """`fun` jitted, each of its programs compiled at XLA's default LLVM level (3), not
+    the suite's 0: for a test whose time goes into running one program many times, not
+    into compiling it (the geodesic field's relaxation runs 6x faster at level 3:
+    0.06 s against 0.41 s a call on the 2-core CPU). One executable per argument
+    shape, dtype and tree."""
+    jitted = jax.jit(fun)
+    executables = {}
+
+    def call(*args):
+        leaves, tree = jax.tree.flatten(args)
+        key = (tree, tuple((np.shape(x), np.result_type(x), getattr(x, "weak_type", False))
+                           for x in leaves))
+        if key not in executables:
+            executables[key] = jitted.lower(*args).compile(
+                compiler_options={"xla_backend_optimization_level": 3})
+        return executables[key](*args)
+
+    return call
+
+
 def make_scenario(starts, goals, obstacles=(), *, agent_radius=AGENT_RADIUS,
                   obstacle_radius=OBSTACLE_RADIUS, max_steps=50, perturb=0.0,
                   obstacle_perturb=0.0, shift=0.0, name="test") -> Scenario:

@@ -17,6 +17,8 @@ from jcbf.config import APGConfig, PolicyConfig, SolverConfig, TrainConfig
 from jcbf.model import env, qp
 from jcbf.runs import checkpoint
 from jcbf.train.apg import update as apg
+from jcbf.train.runner import build_runner
+from jcbf.train.sharding import env_mesh, shard_runner
 
 # 2 agents crossing near 1 obstacle: their CBF rows bind within a few steps.
 SCENARIO = make_scenario([[-0.8, 0.3], [0.8, -0.3]], [[0.8, 0.3], [-0.8, -0.3]],
@@ -111,24 +113,31 @@ DEGENERATE = {  # positions [2, 2], obstacle [1, 2] (cf. tests/test_degenerate.p
 }
 
 
-def test_gradients_are_finite_on_degenerate_states():
-    """Every case at once, one environment each, one compiled gradient: a NaN or inf from
-    any one of them would make the summed loss and its gradient so."""
-    params = env.make_env_params(SCENARIO)
-    config = dataclasses.replace(APG, num_envs=len(DEGENERATE), critic_minibatches=1)
-    runner = apg.init_apg_runner(jax.random.PRNGKey(0), params, config, POLICY)
+def test_gradients_are_finite_on_degenerate_states(straight):
+    """Every case through the trained run's own update (the executable its fixture
+    compiled, no new program): an update whose window starts from these states has a
+    finite actor loss and gradient (``grad_finite``: the update zeroes a non-finite
+    gradient and says so), and the logged rates see the cases: overlaps clamp alpha(h),
+    at_goal agents are frozen."""
+    params = env.training_env_params(SCENARIO, CONFIG.controller)  # what train() plays
+    runner = build_runner(CONFIG, params)
     states = [make_state(params, p, SCENARIO.goals, o) for p, o in DEGENERATE.values()]
-    runner = runner.replace(env_state=jax.tree.map(lambda *x: jnp.stack(x), *states))
-    actor, critic = apg.split_params(runner.net_params)
-    (loss, aux), grads = jax.jit(jax.value_and_grad(lambda a: apg._window(
-        a, critic, runner, params, config, POLICY, jax.random.PRNGKey(1)), has_aux=True))(
-        actor)
-    assert np.isfinite(float(loss))
-    for leaf in jax.tree.leaves(grads):
-        assert np.all(np.isfinite(np.asarray(leaf)))
-    # The logged rates see these cases: overlaps clamp alpha(h), at_goal agents are frozen.
-    rates = jax.jit(apg.informativeness)(aux["records"], params)
-    assert float(rates["clamped_rate"]) > 0 and float(rates["frozen_rate"]) > 0
+    # APG.num_envs environments per update: the cases in two batches, the second padded
+    # with the first cases again.
+    order = list(range(len(states)))
+    batches = [order[:APG.num_envs], (order[APG.num_envs:] + order)[:APG.num_envs]]
+    clamped = frozen = 0.0
+    for batch in batches:
+        start = shard_runner(runner.replace(env_state=jax.tree.map(
+            lambda *x: jnp.stack(x), *[states[i] for i in batch])), env_mesh())
+        update, _ = apg.compile_apg_update(start, params, APG, POLICY)
+        _, metrics = update(start, params)
+        assert float(metrics["grad_finite"]) == 1.0, batch
+        assert np.isfinite(float(metrics["actor_loss"])), batch
+        assert np.isfinite(float(metrics["grad_norm"])), batch
+        clamped += float(metrics["clamped_rate"])
+        frozen += float(metrics["frozen_rate"])
+    assert clamped > 0 and frozen > 0
 
 
 def _qp(g, h, goal):

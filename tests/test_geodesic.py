@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
+from conftest import optimised_jit
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -19,7 +19,7 @@ LOWER, UPPER = jnp.array([-3.0, -3.0]), jnp.array([3.0, 3.0])
 CELL = 6.0 / (SIZE - 1)
 
 
-@jax.jit
+@optimised_jit  # each example relaxes a whole field: run time, not compile time
 def _distance(point, goal, centre, radius, present, clearance):
     field = geodesic.distance_field(goal, centre[None], radius[None], present[None],
                                     clearance, LOWER, UPPER, size=SIZE)

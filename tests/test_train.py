@@ -203,14 +203,15 @@ def test_train_then_evaluate_cli(scenario_file, tmp_path, capsys):
 
     out_dir = tmp_path / "eval"
     code = evaluate_cli.main(["--checkpoint", str(run_dir), "--scenario-file", str(scenario_file),
-                          "--episodes", "3", "--first-seed", "5", "--out", str(out_dir)])
+                          "--episodes", "2", "--first-seed", "5", "--out", str(out_dir)])
     assert code == 0
     result = json.loads((out_dir / "eval.json").read_text())
-    assert result["seeds"] == [5, 6, 7] and result["step"] == 3
+    # Two episodes, as the run's own evaluation played: the same compiled rollouts.
+    assert result["seeds"] == [5, 6] and result["step"] == 3
     for metric in ("episode_success", "spl", "pct_speed", "collisions", "infeasible_rate"):
         assert set(result["metrics"][metric]) == {"mean", "std"}
-    assert len(result["per_episode"]) == 3
-    for seed in (5, 6, 7):
+    assert len(result["per_episode"]) == 2
+    for seed in (5, 6):
         record = load_rollout(out_dir / f"episode_{seed:03d}.npz")
         validate_record(record)
         assert np.all(record["cbf_params"][..., :2] >= 0.1 - 1e-6)
@@ -328,3 +329,34 @@ def test_training_shards_environments_over_two_devices(tmp_path):
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "max_param_diff" in proc.stdout
+
+
+def test_fresh_runners_are_the_op_by_op_ones_bit_for_bit():
+    """Each trainer's fresh runner is one program around its eagerly reset environments
+    (jcbf.train.state.fresh_runner_program); the same function run op by op, as the
+    code did before (library jits such as jax.random's stay compiled, as in any eager
+    call), gives the same values, dtypes and weak types, on a perturbed layout and with
+    PPO's options that add state."""
+    from jcbf.config import APGConfig, ESConfig, PerceptionConfig
+    from jcbf.model import env
+    from jcbf.train.apg import update as apg_update
+    from jcbf.train.es import update as es_update
+    from jcbf.train.ppo import state as ppo_state
+    from jcbf.train.state import reset_environments
+
+    params = env.training_env_params(SCENARIO, CONFIG.controller)
+    options = dataclasses.replace(CONFIG.ppo, noise_hold=3, value_norm=True, anchor_coef=1.0,
+                                  perception=(PerceptionConfig(delay=1),))
+    for module, init, config, num_envs, splits in (
+            (ppo_state, ppo_state.init_runner, options, 4, 4),
+            (apg_update, apg_update.init_apg_runner, APGConfig(num_envs=4, horizon=4), 4, 4),
+            (es_update, es_update.init_es_runner,
+             ESConfig(population=2, episodes=2, horizon=4), 4, 3)):
+        key = jax.random.PRNGKey(7)
+        compiled = init(key, params, config, CONFIG.policy)
+        envs = reset_environments(jax.random.split(key, splits)[1], params, num_envs)
+        eager = module._init(key, envs, params, config, CONFIG.policy)  # not jitted
+        assert jax.tree.structure(compiled) == jax.tree.structure(eager)
+        for a, b in zip(jax.tree.leaves(compiled), jax.tree.leaves(eager), strict=True):
+            assert a.dtype == b.dtype and a.weak_type == b.weak_type
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -39,6 +39,26 @@ ACTOR_KEYS = ("actor", "actor_mean", "log_std", "actor_log_std")
 PER_ENV_ALGO_STATE = ("noise", "history")
 
 
+def reset_environments(key: jax.Array, env_params: env.EnvParams, num: int) -> env.EnvState:
+    """`num` environments reset from ``jax.random.split(key, num)`` -> EnvState [num].
+
+    Run op by op on purpose, while the rest of a fresh runner is one program
+    (:func:`fresh_runner_program`): compiled, XLA fuses the perturbation's multiply and
+    add into one FMA, which moves a perturbed start by up to an ulp, and every training
+    run would then start from other bits than the ones its results were measured from."""
+    return jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, num), env_params)
+
+
+def fresh_runner_program(init):
+    """`init(key, env_state, env_params, config, policy_config)` jitted with the two
+    configs static: a trainer's fresh runner around its reset environments. One program,
+    not op by op: eager, the network's initialisers, the optimiser's state and the clocks
+    cost ~60 small compiles (2-3 s a process on a 2-core CPU); compiled, the values are
+    the same bit for bit (integer key arithmetic and initialisers alone;
+    tests/test_train.py)."""
+    return jax.jit(init, static_argnames=("config", "policy_config"))
+
+
 def actor_critic_labels(net_params) -> dict:
     """The flax variables {"params": {...}} with every leaf replaced by "actor" or
     "critic" (its group), for ``optax.multi_transform``."""

@@ -44,7 +44,12 @@ from jcbf.rollout.step import env_tables, policy_graph, policy_step
 from jcbf.train.compile import compile_cached
 from jcbf.train.episodes import episode_summary, restart_done, track_episodes, zero_stats
 from jcbf.train.returns import compute_gae
-from jcbf.train.state import ACTOR_KEYS, RunnerState
+from jcbf.train.state import (
+    ACTOR_KEYS,
+    RunnerState,
+    fresh_runner_program,
+    reset_environments,
+)
 
 # Environments whose QPs are re-solved for the gradient-informativeness rates.
 DIAGNOSTIC_ENVS = 8
@@ -75,12 +80,17 @@ def init_apg_runner(key: jax.Array, env_params: env.EnvParams, config: APGConfig
                     policy_config: PolicyConfig) -> RunnerState:
     """Fresh policy, both optimisers and E environments with staggered clocks (as
     :func:`jcbf.train.ppo.state.init_runner` does for PPO, and for the same reason)."""
-    key_net, key_env, key_clock, key_run = jax.random.split(key, 4)
+    _, key_env, _, _ = jax.random.split(key, 4)
+    env_state = reset_environments(key_env, env_params, config.num_envs)
+    return _fresh_runner(key, env_state, env_params, config, policy_config)
+
+
+def _init(key, env_state, env_params, config: APGConfig, policy_config: PolicyConfig):
+    """init_apg_runner around its reset environments (one program)."""
+    key_net, _, key_clock, key_run = jax.random.split(key, 4)
     net_params = policy.init(key_net, env_params, policy_config)
     actor, critic = split_params(net_params)
     actor_opt, critic_opt = optimizers(config)
-    env_state = jax.vmap(env.reset, in_axes=(0, None))(
-        jax.random.split(key_env, config.num_envs), env_params)
     clocks = jax.random.randint(key_clock, (config.num_envs,), 0, env_params.max_steps,
                                 dtype=env_state.t.dtype)
     return RunnerState(
@@ -89,6 +99,9 @@ def init_apg_runner(key: jax.Array, env_params: env.EnvParams, config: APGConfig
         env_state=env_state.replace(t=clocks),
         stats=zero_stats(config.num_envs, env_params.num_agents, whole=False),
         key=key_run, update=jnp.zeros((), jnp.int32))
+
+
+_fresh_runner = fresh_runner_program(_init)
 
 
 def _window(actor, critic, runner: RunnerState, env_params, config: APGConfig,

@@ -41,7 +41,7 @@ from jcbf.rollout import geodesic
 from jcbf.rollout.runner import episodes
 from jcbf.train.compile import compile_cached
 from jcbf.train.episodes import zero_stats
-from jcbf.train.state import RunnerState
+from jcbf.train.state import RunnerState, fresh_runner_program, reset_environments
 
 # The parameter groups of jcbf.policies.gnn.ActorCritic that make the mean action.
 PERTURBED = ("actor", "actor_mean")
@@ -130,16 +130,24 @@ def init_es_runner(key: jax.Array, env_params: env.EnvParams, config: ESConfig,
                    policy_config: PolicyConfig) -> RunnerState:
     """Fresh network and Adam state of its mean head; P x K reset environments kept only
     so that the runner has the shape every trainer's has (the update does not read them)."""
-    key_net, key_env, key_run = jax.random.split(key, 3)
+    _, key_env, _ = jax.random.split(key, 3)
+    env_state = reset_environments(key_env, env_params, config.population * config.episodes)
+    return _fresh_runner(key, env_state, env_params, config, policy_config)
+
+
+def _init(key, env_state, env_params, config: ESConfig, policy_config: PolicyConfig):
+    """init_es_runner around its reset environments (one program)."""
+    key_net, _, key_run = jax.random.split(key, 3)
     net_params = policy.init(key_net, env_params, policy_config)
     num = config.population * config.episodes
-    env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key_env, num),
-                                                       env_params)
     return RunnerState(net_params=net_params, opt_state=optimizer(config).init(
                            mean_head(net_params)),
                        env_state=env_state,
                        stats=zero_stats(num, env_params.num_agents, whole=False),
                        key=key_run, update=jnp.zeros((), jnp.int32))
+
+
+_fresh_runner = fresh_runner_program(_init)
 
 
 def es_update(runner: RunnerState, env_params: env.EnvParams, config: ESConfig,

@@ -12,7 +12,12 @@ from jcbf.config import PolicyConfig, PPOConfig
 from jcbf.model import env, perception
 from jcbf.train.episodes import zero_stats
 from jcbf.train.ppo import value_norm
-from jcbf.train.state import RunnerState, actor_critic_labels
+from jcbf.train.state import (
+    RunnerState,
+    actor_critic_labels,
+    fresh_runner_program,
+    reset_environments,
+)
 
 
 @struct.dataclass
@@ -118,24 +123,31 @@ def init_runner(key: jax.Array, env_params: env.EnvParams, ppo_config: PPOConfig
     The cut is a truncation, bootstrapped like any other, and the policy has no clock input.
     With ``ppo_config.sync_clocks`` every clock starts at 0 instead (lock-step episodes).
     """
-    key_net, key_env, key_clock, key_run = jax.random.split(key, 4)
+    _, key_env, _, _ = jax.random.split(key, 4)
+    env_state = reset_environments(key_env, env_params, ppo_config.num_envs)
+    return _fresh_runner(key, env_state, env_params, ppo_config, policy_config)
+
+
+def _init(key, env_state, env_params, config: PPOConfig, policy_config: PolicyConfig):
+    """init_runner around its reset environments (one program, :data:`_fresh_runner`)."""
+    key_net, _, key_clock, key_run = jax.random.split(key, 4)
     # Its own stream (not a fifth split), so that runs without the options start as before.
     key_noise = jax.random.fold_in(key, 1)
-    del key
     net_params = policy.init(key_net, env_params, policy_config)
-    opt_state = make_optimizer(ppo_config).init(net_params)
-    env_keys = jax.random.split(key_env, ppo_config.num_envs)
-    env_state = jax.vmap(env.reset, in_axes=(0, None))(env_keys, env_params)
-    clocks = jax.random.randint(key_clock, (ppo_config.num_envs,), 0, env_params.max_steps,
+    opt_state = make_optimizer(config).init(net_params)
+    clocks = jax.random.randint(key_clock, (config.num_envs,), 0, env_params.max_steps,
                                 dtype=env_state.t.dtype)
-    if not ppo_config.sync_clocks:  # the draw is made either way: the same key stream
+    if not config.sync_clocks:  # the draw is made either way: the same key stream
         env_state = env_state.replace(t=clocks)
-    algo_state = init_algo_state(key_noise, env_state, ppo_config, policy_config)
-    if anchor_enabled(ppo_config):
+    algo_state = init_algo_state(key_noise, env_state, config, policy_config)
+    if anchor_enabled(config):
         algo_state.update(init_anchor(net_params))
     return RunnerState(net_params=net_params, opt_state=opt_state, env_state=env_state,
                        # A lock-step first episode starts at step 0: whole, logged.
-                       stats=zero_stats(ppo_config.num_envs, env_params.num_agents,
-                                        whole=ppo_config.sync_clocks),
+                       stats=zero_stats(config.num_envs, env_params.num_agents,
+                                        whole=config.sync_clocks),
                        key=key_run, update=jnp.zeros((), jnp.int32),
                        algo_state=algo_state)
+
+
+_fresh_runner = fresh_runner_program(_init)
