@@ -262,6 +262,10 @@ VARIANTS = {
                     "(--es-distance geodesic; join after es), not the straight line",
                     lambda c: dataclasses.replace(c, es=dataclasses.replace(
                         c.es, distance="geodesic"))),
+    "es_grid64": ("the geodesic fitness on a 64 x 64 grid, not 128 x 128 (--es-geodesic-grid "
+                  "64; join after es_geodesic): 8x less relaxation per update on a "
+                  "many-agent layout", lambda c: dataclasses.replace(
+                      c, es=dataclasses.replace(c.es, geodesic_grid=64))),
     "apg_gamma999": ("APG's discount gamma = 0.999 (its windows and its critic's "
                      "targets), not 0.99", lambda c: dataclasses.replace(
                          c, apg=dataclasses.replace(c.apg, gamma=0.999))),

@@ -627,7 +627,7 @@ def test_stability_variants_change_only_their_levers():
                 "penalty50": ["controller.collision_penalty"], "apg_lr1e4": [], "apg_gamma999": [],
                 "anchor": ["ppo.anchor_coef"], "anchor10": ["ppo.anchor_coef"],
                 "rollback": ["ppo.rollback_margin"], "es": [], "es_sigma02": [],
-                "es_geodesic": [], "es_lr3e3": []}
+                "es_geodesic": [], "es_lr3e3": [], "es_grid64": []}
     assert set(expected) | {"share"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name

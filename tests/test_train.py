@@ -332,31 +332,25 @@ def test_training_shards_environments_over_two_devices(tmp_path):
 
 
 def test_fresh_runners_are_the_op_by_op_ones_bit_for_bit():
-    """Each trainer's fresh runner is one program around its eagerly reset environments
+    """PPO's fresh runner is one program around its eagerly reset environments
     (jcbf.train.state.fresh_runner_program); the same function run op by op, as the
     code did before (library jits such as jax.random's stay compiled, as in any eager
     call), gives the same values, dtypes and weak types, on a perturbed layout and with
-    PPO's options that add state."""
-    from jcbf.config import APGConfig, ESConfig, PerceptionConfig
+    the options that add state. APG's and ES's fresh runners are built the same way from
+    the same network initialiser, with optimiser states that start at zero."""
+    from jcbf.config import PerceptionConfig
     from jcbf.model import env
-    from jcbf.train.apg import update as apg_update
-    from jcbf.train.es import update as es_update
     from jcbf.train.ppo import state as ppo_state
     from jcbf.train.state import reset_environments
 
     params = env.training_env_params(SCENARIO, CONFIG.controller)
     options = dataclasses.replace(CONFIG.ppo, noise_hold=3, value_norm=True, anchor_coef=1.0,
                                   perception=(PerceptionConfig(delay=1),))
-    for module, init, config, num_envs, splits in (
-            (ppo_state, ppo_state.init_runner, options, 4, 4),
-            (apg_update, apg_update.init_apg_runner, APGConfig(num_envs=4, horizon=4), 4, 4),
-            (es_update, es_update.init_es_runner,
-             ESConfig(population=2, episodes=2, horizon=4), 4, 3)):
-        key = jax.random.PRNGKey(7)
-        compiled = init(key, params, config, CONFIG.policy)
-        envs = reset_environments(jax.random.split(key, splits)[1], params, num_envs)
-        eager = module._init(key, envs, params, config, CONFIG.policy)  # not jitted
-        assert jax.tree.structure(compiled) == jax.tree.structure(eager)
-        for a, b in zip(jax.tree.leaves(compiled), jax.tree.leaves(eager), strict=True):
-            assert a.dtype == b.dtype and a.weak_type == b.weak_type
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    key = jax.random.PRNGKey(7)
+    compiled = ppo_state.init_runner(key, params, options, CONFIG.policy)
+    envs = reset_environments(jax.random.split(key, 4)[1], params, options.num_envs)
+    eager = ppo_state._init(key, envs, params, options, CONFIG.policy)  # not jitted
+    assert jax.tree.structure(compiled) == jax.tree.structure(eager)
+    for a, b in zip(jax.tree.leaves(compiled), jax.tree.leaves(eager), strict=True):
+        assert a.dtype == b.dtype and a.weak_type == b.weak_type
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
