@@ -72,8 +72,8 @@ def optimised_jit(fun):
 
     def call(*args):
         leaves, tree = jax.tree.flatten(args)
-        key = (tree, tuple((np.shape(x), np.result_type(x), getattr(x, "weak_type", False))
-                           for x in leaves))
+        key = (tree, tuple((np.shape(x), x.dtype if hasattr(x, "dtype") else np.result_type(x),
+                            getattr(x, "weak_type", False)) for x in leaves))
         if key not in executables:
             executables[key] = jitted.lower(*args).compile(
                 compiler_options={"xla_backend_optimization_level": 3})
