@@ -53,7 +53,8 @@ def fresh_runner_program(init):
     """`init(key, env_state, env_params, config, policy_config)` jitted with the two
     configs static: a trainer's fresh runner around its reset environments. One program,
     not op by op: eager, the network's initialisers, the optimiser's state and the clocks
-    cost ~60 small compiles (2-3 s a process on a 2-core CPU); compiled, the values are
+    cost 58 small compiles (PPO, tests' tiny shape: 4.3 s in a fresh process on the
+    2-core CPU, against 2.6 s for the one program); compiled, the values are
     the same bit for bit (integer key arithmetic and initialisers alone;
     tests/test_train.py)."""
     return jax.jit(init, static_argnames=("config", "policy_config"))
