@@ -1,14 +1,19 @@
 """Trained on 8 agents, tested on 1,024 (issue 14): the GCBF+-style transfer table.
 
     python experiments/transfer.py [--out results/transfer] [--updates 50]
-        [--train-seeds 0,1,2] [--sizes 8,32,128,512,1024] [--seeds 20] [--quick]
+        [--train-seeds 0,1,2] [--sizes 8,32,128,512,1024] [--seeds 20]
+        [--aggregations sum,mean] [--neighbour-models velocity[,reciprocal]] [--no-fixed]
+        [--quick]
 
 * **Training**: 8 agents and 1 obstacle in the 4 m x 4 m arena of
   ``random(agents=8,obstacles=1,seed=1000,goal_distance=4,perturb=1)`` (the layout seed is
   in the search range, never a test seed; every episode re-draws starts and goals within
   1 m of the base), PPO as ``python -m jcbf.train`` runs it, all rows (8 agents: the cap
   covers everyone), once per training seed and per aggregation (sum, the paper's, and
-  mean). Runs land in ``OUT/runs/<aggregation>/seed<k>`` and are reused when present.
+  mean), and per agent-row model (``--neighbour-models``: DESIGN's velocity prediction,
+  or the reciprocal rows, each agent taking half of a pair's barrier decrease, which
+  docs/safety.md proves pairwise safe). Runs land in ``OUT/runs/<aggregation>/seed<k>``
+  (``<aggregation>_reciprocal`` for the reciprocal rows) and are reused when present.
 * **Baselines**: the best collision-free fixed CBF of the 10 x 10 grid, searched on the
   training distribution (8 agents, search seeds 1000..), with DESIGN's velocity model and
   with the reciprocal model (no velocity prediction, half the barrier decrease each).
@@ -28,6 +33,7 @@ Writes in OUT: results.json (every episode), table.md and transfer.png.
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -117,19 +123,36 @@ def fixed_row(controller: ControllerConfig, grid, search_seeds, sizes, test_seed
     return {"cbf_params": np.asarray(theta).tolist(), "episodes": episodes}
 
 
+def learned_name(aggregation: str, neighbour_model: str) -> str:
+    """The table's row name (DESIGN's velocity model keeps the original names)."""
+    if neighbour_model == "velocity":
+        return f"online ({aggregation})"
+    return f"online ({aggregation}, {neighbour_model})"
+
+
+def learned_folder(aggregation: str, neighbour_model: str) -> str:
+    """The runs' folder under OUT/runs (velocity: the original ``<aggregation>``)."""
+    return aggregation if neighbour_model == "velocity" else f"{aggregation}_{neighbour_model}"
+
+
 def learned_row(aggregation: str, train_seeds, updates: int, ppo: PPOConfig, root: Path,
-                sizes, test_seeds, max_steps):
+                sizes, test_seeds, max_steps, neighbour_model: str = "velocity"):
+    """The online CBF trained (PPO, team objective) and tested with the agent rows of
+    `neighbour_model`: DESIGN's velocity prediction, or the reciprocal rows (each agent
+    takes half of every pair's barrier decrease; pairwise safe, docs/safety.md)."""
     scenario = train_scenario()
+    controller = ControllerConfig(neighbour_model=neighbour_model)
     per_seed, runs = [], []
     for seed in train_seeds:
         config = TrainConfig(scenario=scenario.name, seed=seed, updates=updates,
-                             eval_episodes=0, ppo=ppo,
+                             eval_episodes=0, ppo=ppo, controller=controller,
                              policy=PolicyConfig(aggregation=aggregation))
-        trained = ex.train_or_load(config, scenario, root / aggregation / f"seed{seed}")
-        ex.log(f"  {aggregation} seed {seed}: {trained.source} {trained.run_dir}")
+        folder = learned_folder(aggregation, neighbour_model)
+        trained = ex.train_or_load(config, scenario, root / folder / f"seed{seed}")
+        ex.log(f"  {folder} seed {seed}: {trained.source} {trained.run_dir}")
         pc = trained.policy
         make = lambda p, net, pc=pc: OnlineCBF(net, p, pc)
-        per_seed.append(play(make, ControllerConfig(), sizes, test_seeds, max_steps,
+        per_seed.append(play(make, controller, sizes, test_seeds, max_steps,
                              (trained.net_params,)))
         runs.append(trained.describe())
     return {"runs": runs, "per_seed": per_seed}
@@ -214,6 +237,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=20,
                         help="test layouts 0..S-1 and fixed-CBF search seeds 1000..")
     parser.add_argument("--aggregations", default=",".join(AGGREGATIONS))
+    parser.add_argument("--neighbour-models", default="velocity",
+                        help="the learned rows' agent-row models, from velocity (DESIGN's) "
+                             "and reciprocal; one learned row per aggregation and model")
+    parser.add_argument("--no-fixed", action="store_true",
+                        help="skip the fixed-CBF rows (keep those of OUT/results.json)")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
     try:
@@ -224,6 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     aggregations = [a.strip() for a in args.aggregations.split(",") if a.strip()]
     for a in aggregations:
         PolicyConfig(aggregation=a)  # InputError naming aggregation
+    models = [m.strip() for m in args.neighbour_models.split(",") if m.strip()]
+    for m in models:
+        ControllerConfig(neighbour_model=m)  # InputError naming neighbour_model
     if args.quick:
         sizes, train_seeds = QUICK["sizes"], QUICK["train_seeds"]
         seeds, updates, grid = QUICK["seeds"], QUICK["updates"], QUICK["grid"]
@@ -245,18 +276,34 @@ def main(argv: list[str] | None = None) -> int:
         write_json(out / "results.json", results, "results.json")
         write_text(out / "table.md", table(results), "table.md")
 
-    for name, controller in (("best fixed (velocity)", ControllerConfig()),
-                             ("best fixed (reciprocal)",
-                              ControllerConfig(neighbour_model="reciprocal"))):
-        ex.log(f"{name}: grid search on {TRAIN_AGENTS} agents ...")
-        results["methods"][name] = fixed_row(controller, grid, search_seeds, sizes,
-                                             test_seeds, max_steps)
-        save()
-    for aggregation in aggregations:
-        ex.log(f"online CBF ({aggregation}) ...")
-        results["methods"][f"online ({aggregation})"] = learned_row(
-            aggregation, train_seeds, updates, ppo, out / "runs", sizes, test_seeds, max_steps)
-        save()
+    if args.no_fixed:
+        previous = out / "results.json"
+        if previous.exists():
+            kept = json.loads(previous.read_text())
+            if kept.get("sizes") != list(sizes) or kept.get("test_seeds") != list(test_seeds):
+                raise InputError.for_field("no-fixed", f"{previous} was played on other "
+                                           "sizes or test seeds; run without --no-fixed")
+            for name, row in kept["methods"].items():
+                if name.startswith("best fixed") and row.get("episodes"):
+                    # JSON keeps the sizes as strings; the tables index them by N.
+                    results["methods"][name] = {**row, "episodes": {
+                        int(n): per for n, per in row["episodes"].items()}}
+    else:
+        for name, controller in (("best fixed (velocity)", ControllerConfig()),
+                                 ("best fixed (reciprocal)",
+                                  ControllerConfig(neighbour_model="reciprocal"))):
+            ex.log(f"{name}: grid search on {TRAIN_AGENTS} agents ...")
+            results["methods"][name] = fixed_row(controller, grid, search_seeds, sizes,
+                                                 test_seeds, max_steps)
+            save()
+    for model in models:
+        for aggregation in aggregations:
+            name = learned_name(aggregation, model)
+            ex.log(f"{name} ...")
+            results["methods"][name] = learned_row(
+                aggregation, train_seeds, updates, ppo, out / "runs", sizes, test_seeds,
+                max_steps, neighbour_model=model)
+            save()
     plot(results, out / "transfer.png")
     print(table(results))
     return 0

@@ -567,11 +567,30 @@ def test_transfer_summary_and_goal_by_hand():
 @pytest.mark.slow
 def test_transfer_script_quick(tmp_path):
     out = tmp_path / "transfer"
-    assert _script("transfer").main(["--quick", "--out", str(out)]) == 0
+    script = _script("transfer")
+    assert script.main(["--quick", "--out", str(out), "--neighbour-models",
+                        "velocity,reciprocal"]) == 0
     data = json.loads((out / "results.json").read_text())
-    assert set(data["methods"]) == {"best fixed (velocity)", "best fixed (reciprocal)",
-                                    "online (sum)", "online (mean)"}
+    assert set(data["methods"]) == {
+        "best fixed (velocity)", "best fixed (reciprocal)", "online (sum)", "online (mean)",
+        "online (sum, reciprocal)", "online (mean, reciprocal)"}
     assert (out / "transfer.png").stat().st_size > 0
+    # The reciprocal rows are pairwise safe whatever the weights (docs/safety.md): a
+    # policy of two updates keeps every agent clear at every size.
+    for name in ("online (sum, reciprocal)", "online (mean, reciprocal)"):
+        for per in data["methods"][name]["per_seed"]:
+            assert all(min(m["safety_rate"]) == 1.0 for m in per.values()), name
+    # --no-fixed keeps the fixed rows of the file and reuses the runs.
+    assert script.main(["--quick", "--out", str(out), "--no-fixed", "--aggregations",
+                        "mean", "--neighbour-models", "reciprocal"]) == 0
+    again = json.loads((out / "results.json").read_text())
+    assert set(again["methods"]) == {"best fixed (velocity)", "best fixed (reciprocal)",
+                                     "online (mean, reciprocal)"}
+    assert (again["methods"]["best fixed (reciprocal)"]
+            == data["methods"]["best fixed (reciprocal)"])
+    # the same episodes from the loaded run (its description says loaded, not trained)
+    assert (again["methods"]["online (mean, reciprocal)"]["per_seed"]
+            == data["methods"]["online (mean, reciprocal)"]["per_seed"])
 
 
 def test_apg_vs_ppo_reaching_by_hand():
