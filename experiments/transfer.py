@@ -2,7 +2,7 @@
 
     python experiments/transfer.py [--out results/transfer] [--updates 50]
         [--train-seeds 0,1,2] [--sizes 8,32,128,512,1024] [--seeds 20]
-        [--aggregations sum,mean] [--neighbour-models velocity[,reciprocal]] [--no-fixed]
+        [--aggregations sum,mean] [--neighbour-models velocity[,reciprocal]] [--keep-rows]
         [--quick]
 
 * **Training**: 8 agents and 1 obstacle in the 4 m x 4 m arena of
@@ -158,6 +158,17 @@ def learned_row(aggregation: str, train_seeds, updates: int, ppo: PPOConfig, roo
     return {"runs": runs, "per_seed": per_seed}
 
 
+def rows_by_size(row: dict) -> dict:
+    """A row read back from results.json with its sizes as ints again (JSON keeps them as
+    strings; the tables index them by N)."""
+    out = dict(row)
+    if row.get("episodes"):
+        out["episodes"] = {int(n): per for n, per in row["episodes"].items()}
+    if row.get("per_seed"):
+        out["per_seed"] = [{int(n): per for n, per in s.items()} for s in row["per_seed"]]
+    return out
+
+
 def summary(results: dict) -> dict:
     """method -> N -> metric -> {mean, std, over}: learned rows across training seeds
     (of per-seed means), fixed rows across test layouts."""
@@ -240,8 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--neighbour-models", default="velocity",
                         help="the learned rows' agent-row models, from velocity (DESIGN's) "
                              "and reciprocal; one learned row per aggregation and model")
-    parser.add_argument("--no-fixed", action="store_true",
-                        help="skip the fixed-CBF rows (keep those of OUT/results.json)")
+    parser.add_argument("--keep-rows", action="store_true",
+                        help="keep every row of OUT/results.json, search no fixed CBF, and "
+                             "compute only the learned rows asked for")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
     try:
@@ -276,18 +288,15 @@ def main(argv: list[str] | None = None) -> int:
         write_json(out / "results.json", results, "results.json")
         write_text(out / "table.md", table(results), "table.md")
 
-    if args.no_fixed:
+    if args.keep_rows:
         previous = out / "results.json"
         if previous.exists():
             kept = json.loads(previous.read_text())
             if kept.get("sizes") != list(sizes) or kept.get("test_seeds") != list(test_seeds):
-                raise InputError.for_field("no-fixed", f"{previous} was played on other "
-                                           "sizes or test seeds; run without --no-fixed")
-            for name, row in kept["methods"].items():
-                if name.startswith("best fixed") and row.get("episodes"):
-                    # JSON keeps the sizes as strings; the tables index them by N.
-                    results["methods"][name] = {**row, "episodes": {
-                        int(n): per for n, per in row["episodes"].items()}}
+                raise InputError.for_field("keep-rows", f"{previous} was played on other "
+                                           "sizes or test seeds; run without --keep-rows")
+            results["methods"].update({name: rows_by_size(row)
+                                       for name, row in kept["methods"].items()})
     else:
         for name, controller in (("best fixed (velocity)", ControllerConfig()),
                                  ("best fixed (reciprocal)",

@@ -580,14 +580,13 @@ def test_transfer_script_quick(tmp_path):
     for name in ("online (sum, reciprocal)", "online (mean, reciprocal)"):
         for per in data["methods"][name]["per_seed"]:
             assert all(min(m["safety_rate"]) == 1.0 for m in per.values()), name
-    # --no-fixed keeps the fixed rows of the file and reuses the runs.
-    assert script.main(["--quick", "--out", str(out), "--no-fixed", "--aggregations",
+    # --keep-rows keeps the file's rows, searches nothing and reuses the runs.
+    assert script.main(["--quick", "--out", str(out), "--keep-rows", "--aggregations",
                         "mean", "--neighbour-models", "reciprocal"]) == 0
     again = json.loads((out / "results.json").read_text())
-    assert set(again["methods"]) == {"best fixed (velocity)", "best fixed (reciprocal)",
-                                     "online (mean, reciprocal)"}
-    assert (again["methods"]["best fixed (reciprocal)"]
-            == data["methods"]["best fixed (reciprocal)"])
+    assert set(again["methods"]) == set(data["methods"])
+    for name in ("best fixed (reciprocal)", "online (sum)"):
+        assert again["methods"][name] == data["methods"][name], name
     # the same episodes from the loaded run (its description says loaded, not trained)
     assert (again["methods"]["online (mean, reciprocal)"]["per_seed"]
             == data["methods"]["online (mean, reciprocal)"]["per_seed"])
