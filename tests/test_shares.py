@@ -31,10 +31,11 @@ from jcbf.model.cbf_params import CBFParams
 from jcbf.model.controller import agent_problems, clf_cbf_controls
 from jcbf.policies.shares import SHARE_SCALE
 from jcbf.robot import RobotController
-from jcbf.rollout.scan import rollout
+from jcbf.rollout.scan import rollout, to_record
 from jcbf.scenarios import get_scenario
 
 SHARE = PolicyConfig(hidden=16, outputs=("gains", "share"))
+STEER_SHARE = PolicyConfig(hidden=16, outputs=("gains", "target", "share"), target_max=4.0)
 RECIPROCAL = dict(neighbour_model="reciprocal")
 SCENARIO = make_scenario(starts=[[-1.0, -1.0], [1.0, -1.2], [0.0, 1.5]],
                          goals=[[1.2, 1.0], [-1.0, 1.2], [0.0, -1.5]],
@@ -151,19 +152,29 @@ def _min_gaps(traj, params):
                          [(8, 3, 150, 6)])
 def test_random_share_policies_keep_every_pair_apart(agents, obstacles, steps, episodes):
     """Whole episodes on random layouts with random share weights (scale 1 and 3, so
-    shares far from 1/2): no pair ever overlaps beyond round-off (1e-5 m)."""
+    shares far from 1/2): no pair ever overlaps beyond round-off (1e-5 m). The odd seeds'
+    policies also steer their CLF targets up to 4 m (faded within 1 m of the goal, the
+    steering head of issue 26's experiments): the offset moves only the CLF row, so the
+    theorem holds whatever it points at."""
     for seed in range(episodes):
         scenario = get_scenario(f"random(agents={agents},obstacles={obstacles},seed={seed})")
-        params = env.make_env_params(scenario, ControllerConfig(**RECIPROCAL))
-        net = perturbed(policies.init(jax.random.PRNGKey(seed), params, SHARE), seed,
+        steer = seed % 2 == 1
+        head = STEER_SHARE if steer else SHARE
+        params = env.make_env_params(scenario, ControllerConfig(
+            **RECIPROCAL, target_fade=1.0 if steer else 0.0))
+        net = perturbed(policies.init(jax.random.PRNGKey(seed), params, head), seed,
                         scale=1.0 + 2.0 * (seed % 2))
-        policy = policies.OnlineCBF(net, params, SHARE, deterministic=False)
+        policy = policies.OnlineCBF(net, params, head, deterministic=False)
         traj = play(jax.random.PRNGKey(seed), params, policy, steps)
         gap_a, gap_o = _min_gaps(traj, params)
         assert gap_a >= -1e-5, (seed, gap_a)
         assert gap_o >= -1e-5, (seed, gap_o)
         s = np.asarray(traj.outputs["pair_shares"])
         assert np.ptp(s[s > 0]) > 0.1  # the shares were far from all-equal
+        if steer:  # and the CLF rows steered far from the goals
+            far = np.linalg.norm(to_record(traj, params)["clf_targets"]
+                                 - np.asarray(traj.goals)[None, :agents], axis=-1)
+            assert far.max() > 1.0, (seed, far.max())
 
 
 @pytest.mark.slow
