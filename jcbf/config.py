@@ -640,12 +640,13 @@ class TrainConfig:
                 "tables read the true state")
         if "share" in self.policy.outputs:
             check_share_rows(self.controller, "policy.outputs")
-            if self.algo != "apg":
+            if self.algo not in ("apg", "es"):
                 raise InputError.for_field(
-                    "policy.outputs", "'share' is trained with algo 'apg' only: the shares "
-                    "are a deterministic function of the pair (both robots must compute "
-                    "the same value), so PPO's likelihood ratio carries no gradient to them; "
-                    "APG's gradient reaches them through the QP")
+                    "policy.outputs", "'share' is trained with algo 'apg' or 'es' only: the "
+                    "shares are a deterministic function of the pair (both robots must "
+                    "compute the same value), so PPO's likelihood ratio carries no gradient "
+                    "to them; APG's gradient reaches them through the QP, and ES perturbs "
+                    "them with the mean action it plays")
         if ((self.ppo.anchor_coef > 0 or self.ppo.rollback_margin is not None)
                 and (self.algo != "ppo" or self.select_episodes == 0)):
             raise InputError.for_field(

@@ -151,3 +151,51 @@ def test_update_moves_only_the_mean_head(straight):
 def test_resume_is_bit_identical(straight, tmp_path):
     _, runner, _ = straight
     assert_resume_is_bit_identical(CONFIG, SCENARIO, runner, tmp_path)
+
+
+def test_es_learns_shares_on_top_of_a_run_without_them(straight, tmp_path):
+    """A share head fine-tuned by ES from a run trained without shares (PPO cannot train
+    them): the source's groups load bit for bit, the shares start at the fresh network's
+    (~1/2, the reciprocal rows), and ES's update moves the shares' g too, while every
+    share stays a valid split (s_ij + s_ji <= 1 on every edge)."""
+    import shutil
+
+    from jcbf import policies, runs
+    from jcbf.config import ControllerConfig
+    from jcbf.runs.policy import load_policy
+
+    source = tmp_path / "source"  # the fixture's run, made a whole run folder as the CLI does
+    shutil.copytree(straight[0], source)
+    runs.write_run_files(source, CONFIG, SCENARIO)
+    policy = dataclasses.replace(CONFIG.policy, outputs=("gains", "share"))
+    config = dataclasses.replace(
+        CONFIG, policy=policy, init_from=str(source), init_step=4,
+        controller=ControllerConfig(neighbour_model="reciprocal"))
+    params = env.training_env_params(SCENARIO, config.controller)
+    config = dataclasses.replace(config, es=es.resolve_horizon(ES, params))
+    start = train.build_runner(config, params)
+    fresh = train.build_runner(dataclasses.replace(config, init_from=None), params)
+    loaded, _, _ = load_policy(source, 4)
+    groups = start.net_params["params"]
+    assert set(groups) == set(loaded["params"]) | {"share"}
+    for group, values in loaded["params"].items():
+        for a, b in zip(jax.tree.leaves(values), jax.tree.leaves(groups[group]), strict=True):
+            np.testing.assert_array_equal(a, b)
+    for a, b in zip(jax.tree.leaves(fresh.net_params["params"]["share"]),
+                    jax.tree.leaves(groups["share"]), strict=True):
+        np.testing.assert_array_equal(a, b)
+    update, _ = es.compile_es_update(start, params, config.es, policy)
+    after, _ = update(start, params)
+    for group in groups:
+        moved = any(not np.array_equal(a, b) for a, b in zip(
+            jax.tree.leaves(groups[group]),
+            jax.tree.leaves(after.net_params["params"][group]), strict=True))
+        assert moved == (group in es.PERTURBED), group
+    state = jax.tree.map(lambda x: x[0], after.env_state)
+    shares = np.asarray(policies.OnlineCBF(after.net_params, params, policy)(
+        jax.random.PRNGKey(0), state).extras["pair_shares"])
+    assert np.all(shares + shares.T <= 1.0) and np.all(shares >= 0.0)
+    # Another policy change than the share output is still refused.
+    with pytest.raises(InputError, match="init_from"):
+        train.build_runner(dataclasses.replace(config, policy=dataclasses.replace(
+            policy, hidden=16)), params)

@@ -220,6 +220,7 @@ def test_configs_that_void_the_guarantee_are_refused():
         PolicyConfig(outputs=("gains", "share"), max_agent_neighbours=4)
     assert err.value.field == "max_agent_neighbours"
     TrainConfig(algo="apg", policy=SHARE, controller=reciprocal)  # accepted
+    TrainConfig(algo="es", policy=SHARE, controller=reciprocal)  # ES plays the mean action
 
 
 def test_the_qp_control_is_differentiable_in_the_share_weights():

@@ -21,7 +21,8 @@ few ulps. At initialisation g's head is ~0, so every share is ~1/2: the reciproc
 The pairwise safety this gives, and its assumptions, are proved in docs/safety.md
 ("Learned shares"). The shares are a deterministic function of the pair (a sampled share
 could not be the same for both robots), so they are trained with APG, whose gradient
-reaches them through the QP; PPO refuses them (:class:`jcbf.config.TrainConfig`).
+reaches them through the QP, or with ES, which perturbs them with the mean action it
+plays; PPO refuses them (:class:`jcbf.config.TrainConfig`).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ from pathlib import Path
 import jax
 
 from jcbf.common.errors import InputError
-from jcbf.config import TrainConfig
+from jcbf.config import PolicyConfig, TrainConfig
 from jcbf.model import env
 from jcbf.runs.files import CONFIG_FILE
 from jcbf.runs.policy import load_policy
@@ -71,20 +71,40 @@ def initial_network(config: TrainConfig, fresh=None):
         net_params, policy_config, step = load_policy(source, step)
     except InputError as err:  # "step" is the loader's name for what is init_step here
         raise (err.renamed("init_step") if err.field == "step" else err) from None
-    if policy_config != config.policy:
+    adds_shares = adds_share_output(policy_config, config.policy)
+    if policy_config != config.policy and not adds_shares:
         differ = [f.name for f in dataclasses.fields(policy_config)
                   if getattr(policy_config, f.name) != getattr(config.policy, f.name)]
         raise InputError.for_field(
             "init_from", f"'{config.init_from}' was trained with another policy (its "
-            f"PolicyConfig differs in {', '.join(differ)}); fine-tuning needs the same one")
+            f"PolicyConfig differs in {', '.join(differ)}); fine-tuning needs the same one, "
+            "or the same one with the 'share' output added")
     if fresh is None:
         return net_params, step
+    if adds_shares:
+        # The source has no share group: every group it has is loaded, and the shares
+        # start at the fresh network's (every share ~1/2: the reciprocal rows the source
+        # was trained on, jcbf.policies.shares).
+        if set(net_params["params"]) != set(fresh["params"]) - {"share"}:
+            raise InputError.for_field("init_from", f"'{config.init_from}' holds a network "
+                                       "of other groups than this run's")
+        net_params = {**net_params, "params": {**fresh["params"], **net_params["params"]}}
     same = jax.tree.map(lambda a, b: (a.shape, a.dtype) == (b.shape, b.dtype),
                         net_params, fresh)
     if not all(jax.tree.leaves(same)):  # the same PolicyConfig builds the same network
         raise InputError.for_field("init_from", f"'{config.init_from}' holds a network "
                                    "of other shapes than this run's")
     return net_params, step
+
+
+def adds_share_output(source: PolicyConfig, target: PolicyConfig) -> bool:
+    """Whether `target` is `source` with the "share" output added (and nothing else
+    changed): a fine-tune that learns shares from a run trained without them (PPO cannot
+    train shares; ES and APG can)."""
+    if "share" in source.outputs or "share" not in target.outputs:
+        return False
+    without = tuple(o for o in target.outputs if o != "share")
+    return dataclasses.replace(target, outputs=without) == source
 
 
 def resolve_init_step(config: TrainConfig) -> TrainConfig:

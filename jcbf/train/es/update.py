@@ -6,8 +6,9 @@ part; on narrow_passage both walk away from the mean action's solution
 action's episodes. Each update (Salimans et al., *Evolution Strategies as a Scalable
 Alternative to Reinforcement Learning*, 2017):
 
-1. draws P/2 Gaussian directions d_i over the actor's mean-head parameters (the
-   ``PERTURBED`` groups; the log-std and the critic play no part in the mean action) and
+1. draws P/2 Gaussian directions d_i over the actor's mean-head parameters and the
+   learned shares' (the ``PERTURBED`` groups; the log-std and the critic play no part in
+   the mean action) and
    plays theta + sigma d and theta - sigma d (antithetic pairs);
 2. every member plays the same K fresh episodes (common random numbers: a difference in
    fitness is the perturbation's, not the layout's) with the mean action, all P x K in one
@@ -43,8 +44,10 @@ from jcbf.train.compile import compile_cached
 from jcbf.train.episodes import zero_stats
 from jcbf.train.state import RunnerState, fresh_runner_program, reset_environments
 
-# The parameter groups of jcbf.policies.gnn.ActorCritic that make the mean action.
-PERTURBED = ("actor", "actor_mean")
+# The parameter groups of jcbf.policies.gnn.ActorCritic that make the mean action, and
+# the learned shares' g (its own group, present only with the "share" output): ES plays
+# the deterministic controller, so it trains the shares as it trains the mean head.
+PERTURBED = ("actor", "actor_mean", "share")
 # The fitness' weights on SPL and on the distance still to go: tie-breakers among members
 # that finish equally often (the distance also gives a signal when no agent arrives).
 SPL_WEIGHT = 0.1
