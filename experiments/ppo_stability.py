@@ -272,7 +272,9 @@ VARIANTS = {
     "reciprocal": ("reciprocal agent rows (each agent takes 1/2, no prediction)",
                    _controller(neighbour_model="reciprocal")),
     "share": ("learned pairwise shares s_ij + s_ji <= 1 in the reciprocal rows "
-              "(--policy-outputs gains,share; APG)", lambda c: _add_output(c, "share")),
+              "(--policy-outputs gains,share; APG or ES, joined after them; with "
+              "--init-from-variant of a run without shares they start at ~1/2)",
+              lambda c: _add_output(c, "share")),
 }
 
 
