@@ -171,17 +171,21 @@ def rows_by_size(row: dict) -> dict:
 
 def summary(results: dict) -> dict:
     """method -> N -> metric -> {mean, std, over}: learned rows across training seeds
-    (of per-seed means), fixed rows across test layouts."""
+    (of per-seed means), fixed rows across test layouts. A row kept from an older file
+    (``--keep-rows``) is summarised on the metrics it holds: the ones added since (e.g.
+    ``unchecked_rate``) are absent from it, not zero."""
     out = {}
     for name, row in results["methods"].items():
         out[name] = {}
         for n in results["sizes"]:
             if row.get("per_seed"):
+                held = [k for k in METRICS if all(k in s[n] for s in row["per_seed"])]
                 values = {k: [float(np.mean(s[n][k])) for s in row["per_seed"]]
-                          for k in METRICS}
+                          for k in held}
                 over = "training seeds"
             elif row.get("episodes"):
-                values = {k: row["episodes"][n][k] for k in METRICS}
+                values = {k: row["episodes"][n][k] for k in METRICS
+                          if k in row["episodes"][n]}
                 over = "test layouts"
             else:
                 continue

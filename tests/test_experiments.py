@@ -562,6 +562,14 @@ def test_transfer_summary_and_goal_by_hand():
     # fixed is not safe enough (0.98 < 0.99), online is safe with reach 0.95 >= 0.9.
     assert g["best"] == "online" and g["met"]
     assert "| online | 64 |" in transfer.table(results | {"goal": g})
+    # A row kept from a file written before a metric existed (--keep-rows on
+    # docs/transfer/results.json) is summarised on what it holds, not refused.
+    older = {k: v for k, v in one([1.0, 1.0], [1.0, 1.0]).items() if k != "unchecked_rate"}
+    results["methods"]["older"] = {"episodes": {8: older, 64: older}}
+    s = transfer.summary(results)
+    assert "unchecked_rate" not in s["older"][64] and "unchecked_rate" in s["fixed"][64]
+    assert s["older"][64]["safety_rate"]["mean"] == 1.0
+    assert "| older | 64 |" in transfer.table(results | {"goal": transfer.goal(results, 64)})
 
 
 @pytest.mark.slow
