@@ -22,16 +22,26 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(Path(__file__).resolve().parents[1] / ".cache" / "jax-tests"))
 
 # Compiling is ~85% of the suite's time on a 2-core CPU (jax.monitoring's compile events
-# against the tests' durations, issue 23). LLVM's optimisation level 0 compiles the same
-# optimised HLO (fusion, the cost analysis the speed gates read, the program's arithmetic)
-# into slower machine code ~20% sooner, and the tests run programs briefly. Every
-# comparison a test makes is between programs of one run, so all compiled alike; set
-# XLA_FLAGS=--xla_backend_optimization_level=3 (XLA's default; `make test-slow` does) to run
-# the suite on the optimised code the library's users get. Appended, so flags set by hand
-# (device counts) are kept; the CLI subprocesses the tests start inherit it.
+# against the tests' durations, issue 23), so the suite compiles for compile speed:
+# * LLVM's optimisation level 0: the same optimised HLO into slower machine code ~20%
+#   sooner (the tests run programs briefly);
+# * XLA's CPU legacy elemental emitters (--xla_cpu_use_fusion_emitters=false) in place of
+#   the default fusion emitters: one PPO update of tests/test_ppo_levers.py compiles in
+#   2.5-4.6 s against 8.5-11.7 s (five alternating runs, 2-core CPU, jax 0.10.2). Its HLO
+#   passes differ a little (the gated PPO update: 15,380 HLO ops against 15,059, bytes
+#   -2.2%), and the last bits of a float can differ between two programs written
+#   differently that round alike under the default emitters.
+# Every comparison a test makes is between programs of one run, compiled alike, except
+# where a test's claim is about the code users get: the bit-for-bit identities of two
+# differently written programs (tests/test_step.py, tests/test_perception.py) and the
+# speed gates' HLO figures compile with USER_CODEGEN below. Set
+# XLA_FLAGS=--xla_backend_optimization_level=3 (XLA's default; `make test-slow` does) to
+# run the suite on the code the library's users get: neither flag is then added.
+# Appended, so flags set by hand (device counts) are kept; the CLI subprocesses the tests
+# start inherit them.
 os.environ["XLA_FLAGS"] = os.environ.get("XLA_FLAGS", "") + (
     "" if "xla_backend_optimization_level" in os.environ.get("XLA_FLAGS", "")
-    else " --xla_backend_optimization_level=0")
+    else " --xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false")
 # Small programs (eager ops, little jits) are ~35% of the compile time, yet storing them
 # too (JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0) made a fresh-clone make test slower
 # (27 min 17 s against 23 min 58 s): writing ~3,000 entries cost more than the ~1,000
@@ -52,6 +62,10 @@ from jcbf.scenarios import Scenario, validate_scenario
 settings.register_profile("ci", derandomize=True, print_blob=True)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+# The users' CPU emitters (XLA's default fusion emitters), for one program's compile:
+# ``jax.jit(..., compiler_options=USER_CODEGEN)`` (the XLA_FLAGS note above).
+USER_CODEGEN = {"xla_cpu_use_fusion_emitters": True}
 
 # The canonical shape of the compiled functions.
 N_AGENTS = 3

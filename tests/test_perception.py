@@ -13,13 +13,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import make_scenario
+from conftest import USER_CODEGEN, make_scenario
 
 from jcbf.common.errors import InputError
 from jcbf.config import ControllerConfig, PerceptionConfig, PolicyConfig
 from jcbf.model import env, perception
 from jcbf.policies import FixedCBF, OnlineCBF, gnn
-from jcbf.rollout.runner import compiled_episodes, compiled_perception_episodes
+from jcbf.rollout.runner import compiled_episodes, compiled_perception_episodes, episodes
 from jcbf.rollout.scan import episode_keys
 
 # Four agents that meet in the middle, with one obstacle: agent rows and obstacle rows.
@@ -31,11 +31,16 @@ SEEDS = [0, 1, 2]
 THETA = jnp.asarray([[1.0, 1.0, 1.5, 1.5]], jnp.float32)
 
 
-def run(policy, perception_config=None, params=PARAMS, seeds=SEEDS):
+def run(policy, perception_config=None, params=PARAMS, seeds=SEEDS, play=compiled_episodes):
     level = (None if perception_config is None
              else perception.perception_params(perception_config))
-    return jax.device_get(compiled_episodes(episode_keys(seeds), params, policy, 60,
-                                            perception=level))
+    return jax.device_get(play(episode_keys(seeds), params, policy, 60, perception=level))
+
+
+# The episodes compiled with the users' CPU emitters, for bit-for-bit claims between two
+# differently written programs (tests/conftest.py).
+users_episodes = jax.jit(episodes, static_argnames=("num_steps", "policy_axis"),
+                         compiler_options=USER_CODEGEN)
 
 
 def view(key, history, obstacles, config):
@@ -62,9 +67,11 @@ def assert_same(a, b):
 def test_level_zero_changes_nothing_bit_for_bit(make_policy):
     policy = make_policy()
     assert PerceptionConfig().perfect
-    assert_same(run(policy), run(policy, PerceptionConfig()))
+    plain = run(policy, play=users_episodes)
+    assert_same(plain, run(policy, PerceptionConfig(), play=users_episodes))
     # ...also with the reciprocal fallback chosen but no message dropped.
-    assert_same(run(policy), run(policy, PerceptionConfig(drop_fallback="reciprocal")))
+    assert_same(plain, run(policy, PerceptionConfig(drop_fallback="reciprocal"),
+                           play=users_episodes))
 
 
 @pytest.mark.parametrize("level", [dict(position_noise=0.05), dict(velocity_noise=0.1),

@@ -26,6 +26,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import pytest
+from conftest import USER_CODEGEN
 
 from jcbf.bench import gates
 
@@ -48,7 +49,8 @@ def baseline():
 
 @pytest.fixture(scope="module")
 def figures(baseline):
-    return gates.gate_figures()
+    # The users' CPU emitters: the baseline's figures are theirs (tests/conftest.py).
+    return gates.gate_figures(compiler_options=USER_CODEGEN)
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +74,8 @@ def test_cost_figures_match_baseline(figures, baseline, program):
 def test_cost_figures_are_deterministic(figures):
     """Compiling the same program again gives the same figures exactly (why the gate
     cannot flake); the env step is the cheapest of the three to compile again."""
-    again = gates.gate_figures(programs=("env_step", "qp_batch"))
+    again = gates.gate_figures(programs=("env_step", "qp_batch"),
+                               compiler_options=USER_CODEGEN)
     for program, values in again.items():
         assert values == figures[program], program
 

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import USER_CODEGEN
 
 from jcbf import policies
 from jcbf.common.errors import InputError
@@ -127,9 +128,13 @@ def test_rollouts_are_the_hand_written_loop_bit_for_bit():
     all_params = _padded_params()
     net = policies.init(jax.random.PRNGKey(1), all_params[0], POLICY)
     steps = 24
+    # Both compiled with the users' CPU emitters: under the suite's legacy ones the two
+    # programs round a few last bits apart (tests/conftest.py).
     ours = jax.jit(lambda k, p: rollout(
-        k, p, policies.OnlineCBF(net, p, POLICY, deterministic=False), steps))
-    theirs = jax.jit(lambda k, p: _reference_rollout(k, p, net, POLICY, steps))
+        k, p, policies.OnlineCBF(net, p, POLICY, deterministic=False), steps),
+        compiler_options=USER_CODEGEN)
+    theirs = jax.jit(lambda k, p: _reference_rollout(k, p, net, POLICY, steps),
+                     compiler_options=USER_CODEGEN)
     for name, params in zip(LAYOUTS, all_params, strict=True):
         key = jax.random.PRNGKey(7)
         traj = ours(key, params)
@@ -147,7 +152,8 @@ def test_ppo_collect_is_the_hand_written_loop_bit_for_bit():
     params = env.make_env_params(get_scenario("poc"))
     ppo = PPOConfig(num_envs=3, num_steps=4, epochs=1, minibatches=1)
     runner = init_runner(jax.random.PRNGKey(0), params, ppo, POLICY)
-    _, transitions, _ = jax.jit(lambda r: collect(r, params, ppo, POLICY))(runner)
+    _, transitions, _ = jax.jit(lambda r: collect(r, params, ppo, POLICY),
+                                compiler_options=USER_CODEGEN)(runner)
 
     def reference(r):
         graphs = jax.vmap(policies.local_graph, in_axes=(0, None, None))
@@ -168,6 +174,6 @@ def test_ppo_collect_is_the_hand_written_loop_bit_for_bit():
 
         return jax.lax.scan(one, (r.env_state, r.key), None, length=ppo.num_steps)[1]
 
-    z, rewards = jax.jit(reference)(runner)
+    z, rewards = jax.jit(reference, compiler_options=USER_CODEGEN)(runner)
     np.testing.assert_array_equal(np.asarray(transitions.z), np.asarray(z))
     np.testing.assert_array_equal(np.asarray(transitions.reward), np.asarray(rewards))

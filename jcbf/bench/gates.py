@@ -83,9 +83,13 @@ def gate_train_runner():
     return train_runner(params, GATE_PPO, GATE_POLICY, 0), params
 
 
-def gate_figures(programs=tuple(GATE_SHAPES)) -> dict[str, dict[str, float]]:
+def gate_figures(programs=tuple(GATE_SHAPES),
+                 compiler_options: dict | None = None) -> dict[str, dict[str, float]]:
     """The deterministic figures of the gated programs (all by default): XLA cost analysis
-    and HLO size, from ``jax.jit(f).lower(...).compile()`` on fixed shapes."""
+    and HLO size, from ``jax.jit(f).lower(...).compile()`` on fixed shapes.
+    `compiler_options` (XLA debug options, e.g. ``{"xla_cpu_use_fusion_emitters": True}``)
+    override the process's XLA_FLAGS for these compiles: the fast test suite compiles
+    with other CPU emitters, whose HLO passes differ slightly from users' (tests/conftest.py)."""
     params = _gate_env_params()
     out = {}
     if "env_step" in programs:
@@ -94,15 +98,16 @@ def gate_figures(programs=tuple(GATE_SHAPES)) -> dict[str, dict[str, float]]:
                                 keys)
         theta = jax.ShapeDtypeStruct((GATE_ENVS, params.num_agents, 4), jnp.float32)
         step = jax.vmap(env.step, in_axes=(0, 0, None))
-        out["env_step"] = cost_figures(aot(step, (states, theta, params))[0])
+        out["env_step"] = cost_figures(aot(step, (states, theta, params), compiler_options)[0])
     if "qp_batch" in programs:
         problems = jax.eval_shape(lambda k: realistic_problems(k, GATE_QP_BATCH),
                                   jax.random.PRNGKey(0))
         solve = batched_solver(SolverConfig(name="exact"))
-        out["qp_batch"] = cost_figures(aot(solve, (problems,))[0])
+        out["qp_batch"] = cost_figures(aot(solve, (problems,), compiler_options)[0])
     if "ppo_update" in programs:
         runner, params = gate_train_runner()
-        update, _ = ppo.compile_update(runner, params, GATE_PPO, GATE_POLICY)
+        update = ppo.compiled_update.lower(runner, params, GATE_PPO, GATE_POLICY).compile(
+            compiler_options=compiler_options)
         out["ppo_update"] = cost_figures(update)
     return out
 

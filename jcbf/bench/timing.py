@@ -27,11 +27,15 @@ from jcbf.common.validate import check_int, check_seed
 MIN_REPEAT_S = 0.2
 
 
-def aot(fn: Callable, args: tuple, **static) -> tuple[Any, float]:
+def aot(fn: Callable, args: tuple, compiler_options: dict | None = None,
+        **static) -> tuple[Any, float]:
     """(executable, compile seconds) of ``jax.jit(fn)`` for `args`; keyword arguments are
-    static. Lowering and compiling are timed together; call the executable with `args`."""
+    static; `compiler_options` are XLA debug options for this compile only (None: the
+    process's, from XLA_FLAGS). Lowering and compiling are timed together; call the
+    executable with `args`."""
     start = time.perf_counter()
-    compiled = jax.jit(fn, static_argnames=tuple(static)).lower(*args, **static).compile()
+    compiled = jax.jit(fn, static_argnames=tuple(static)).lower(*args, **static).compile(
+        compiler_options=compiler_options)
     return compiled, time.perf_counter() - start
 
 
