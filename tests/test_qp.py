@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import USER_CODEGEN
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -43,11 +44,12 @@ def batched_osqp():
 def audit(batched_osqp):
     probs = instances.random_problems(np.random.default_rng(7), NUM_AUDIT)
     args = tuple(jnp.asarray(probs[k]) for k in ("q", "a", "b", "mask"))
-    # The audit measures the solver users run: XLA's default LLVM level (3), not the suite's
-    # level 0 (conftest). The rates move with the ADMM iterates' last bits: on the 2-core
-    # CPU, 15 feasible instances end unconverged at level 3 and 19 at level 0.
+    # The audit measures the solver users run: XLA's default LLVM level (3) and CPU emitters,
+    # not the suite's level 0 and legacy emitters (conftest). The rates move with the ADMM
+    # iterates' last bits: on the 2-core CPU, 15 feasible instances end unconverged at
+    # level 3 and 19 at level 0.
     solve = batched_osqp.lower(*args).compile(
-        compiler_options={"xla_backend_optimization_level": 3})
+        compiler_options={"xla_backend_optimization_level": 3, **USER_CODEGEN})
     x, lam, status = jax.device_get(solve(*args))
     rows = []
     for i in range(NUM_AUDIT):
