@@ -334,15 +334,19 @@ def run_ablation(args, quick: bool) -> int:
     out = Path(args.out)
     source = args.init_from_variant
     if source is not None:
-        try:
-            variant(source)
-        except InputError as err:
-            raise err.renamed("init_from_variant") from None
-    source_updates = updates if quick or args.init_updates is None else args.init_updates
+        for part in source.split("@"):
+            try:
+                variant(part)
+            except InputError as err:
+                raise err.renamed("init_from_variant") from None
+    source_updates = ([updates] if quick or args.init_updates is None
+                      else args.init_updates)
     results: dict[str, Any] = {"search_seeds": search, "test_seeds": test,
                                "train_seeds": train_seeds, "updates": updates,
                                "curve_every": curve_every, "init_from_variant": source,
-                               "init_updates": source_updates if source else None,
+                               "init_updates": ((source_updates[0] if len(source_updates)
+                                                 == 1 else source_updates)
+                                                if source else None),
                                "scenarios": {}}
     lines = []
     for given in scenarios:
@@ -394,25 +398,40 @@ def run_ablation(args, quick: bool) -> int:
 
 
 def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int,
-                updates: int, curve_every: int, quick: bool, out: Path, search, test,
+                updates: list[int], curve_every: int, quick: bool, out: Path, search, test,
                 max_steps) -> dict[str, Any]:
     """The run of variant `source` (trained if missing, in the same folders as its own
     row) whose best checkpoint on the *search* seeds a fine-tuned row starts from:
     {"run", "update", "minutes" and "env_steps" (up to that update), "run_minutes" and
-    "run_env_steps" (the whole run, all of which choosing the best took), "curve" (its
-    search-seed points up to that update), "search_episode_success"}."""
-    _, change = variant(source)
-    config = change(base_config(given, seed, updates, curve_every,
+    "run_env_steps" (the whole run, all of which choosing the best took; a chained
+    source's included), "curve" (its search-seed points up to that update),
+    "search_episode_success", "init" (a chained source's own, else None)}.
+
+    A source may itself be a fine-tuned row ``X@Y``: Y's run (``updates[1:]``, the last
+    count repeated if short) is trained first and X is fine-tuned from its best
+    checkpoint for ``updates[0]``, in X@Y's row folder."""
+    own, _, deeper = source.partition("@")
+    _, change = variant(own)
+    config = change(base_config(given, seed, updates[0], curve_every,
                                 QUICK["ppo"] if quick else None))
+    init = None
+    if deeper:
+        init = _source_run(deeper, given, scenario, scenario_name, seed,
+                           updates[1:] or updates[-1:], curve_every, quick, out, search,
+                           test, max_steps)
+        config = dataclasses.replace(config, init_from=init["run"], init_step=init["update"])
     run_dir = out / "runs" / scenario_name / source / f"seed{seed}"
     policy = train_or_load(config, scenario, run_dir)
     curve, best, _ = _evaluate_run(policy, scenario, search, test, max_steps)
     upto = next(p for p in curve if p["update"] == best["update"])
+    before = 0.0 if init is None else init["run_minutes"]
+    steps_before = 0 if init is None else init["run_env_steps"]
     return {"run": str(run_dir), "update": int(best["update"]),
             "minutes": upto["minutes"], "env_steps": upto["env_steps"],
-            "run_minutes": curve[-1]["minutes"], "run_env_steps": curve[-1]["env_steps"],
+            "run_minutes": curve[-1]["minutes"] + before,
+            "run_env_steps": curve[-1]["env_steps"] + steps_before,
             "curve": [p for p in curve if p["update"] <= best["update"]],
-            "search_episode_success": best["episode_success"]}
+            "search_episode_success": best["episode_success"], "init": init}
 
 
 EVAL_CACHE = "stability_eval.json"
@@ -589,13 +608,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--init-from-variant", metavar="V",
                         help="ablation: fine-tune every row from the best checkpoint (on "
                              "the search seeds) of variant V's run of the same seed, "
-                             "trained first when missing; rows are named ROW@V")
-    parser.add_argument("--init-updates", type=int,
-                        help="updates of --init-from-variant's runs (default --updates)")
+                             "trained first when missing; rows are named ROW@V; V may "
+                             "itself be fine-tuned, X@Y")
+    parser.add_argument("--init-updates", metavar="N[,N...]",
+                        help="updates of --init-from-variant's runs (default --updates); "
+                             "for V = X@Y, X's then Y's (40,20)")
     parser.add_argument("--out", default="results/stability")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
-    for name in ("updates", "curve_every", "seeds", "init_updates"):
+    if args.init_updates is not None:
+        try:
+            args.init_updates = [int(n) for n in args.init_updates.split(",")]
+        except ValueError:
+            raise InputError.for_field("init-updates", "must be whole numbers joined by ',', "
+                                       f"got {args.init_updates!r}") from None
+        if min(args.init_updates) < 1:
+            raise InputError.for_field("init-updates", "must be >= 1")
+    for name in ("updates", "curve_every", "seeds"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             raise InputError.for_field(name.replace("_", "-"), "must be >= 1")
     if args.what == "ablation":

@@ -697,6 +697,8 @@ def test_stability_variants_change_only_their_levers():
     ("ppo_stability", ["check", "--curve-every", "0"], "--curve-every"),
     ("ppo_stability", ["ablation", "--init-from-variant", "nope"], "--init-from-variant"),
     ("ppo_stability", ["ablation", "--init-updates", "0"], "--init-updates"),
+    ("ppo_stability", ["ablation", "--init-updates", "40,x"], "--init-updates"),
+    ("ppo_stability", ["ablation", "--init-from-variant", "es@nope"], "--init-from-variant"),
     ("ppo_stability", ["fragility", "--step", "15"], "fragility needs --run"),
     ("basins", ["--points", "1"], "--points"),
     ("basins", ["--scenarios", "nope"], "unknown scenario"),
@@ -782,3 +784,39 @@ def test_sensing_script_quick(tmp_path):
         assert len(results["orca"]["margin_search"]) == 6
         assert results["orca"]["orca_config"]["time_horizon"] > 0
         assert "ORCA (time horizon" in table
+
+
+def test_chained_source_trains_the_deeper_run_first_and_sums_its_minutes(monkeypatch,
+                                                                          tmp_path):
+    """--init-from-variant X@Y: Y's run is trained first with the second count, X from Y's
+    best checkpoint with the first, in X@Y's row folder; X's minutes and env-steps count
+    Y's whole run too (hand values; training and evaluation replaced by stand-ins)."""
+    stability = _script("ppo_stability")
+    trained = []
+
+    class Policy:
+        def __init__(self, config, run_dir):
+            self.config, self.run_dir = config, run_dir
+
+    def fake_train(config, scenario, run_dir):
+        trained.append((str(run_dir), config.updates, config.init_from, config.init_step))
+        return Policy(config, run_dir)
+
+    def fake_evaluate(policy, scenario, search, test, max_steps):
+        # Y (20 updates): best at 10 of 2 minutes; X (40): best at 40 of 3 minutes.
+        n = policy.config.updates
+        curve = [{"update": u, "minutes": u / 10 if n == 20 else u * 3 / n,
+                  "env_steps": 100 * u, "episode_success": 0.5} for u in (10, 20, 30, 40)
+                 if u <= n]
+        return curve, curve[0] if n == 20 else curve[-1], {}
+
+    monkeypatch.setattr(stability, "train_or_load", fake_train)
+    monkeypatch.setattr(stability, "_evaluate_run", fake_evaluate)
+    got = stability._source_run("es@target4", "narrow_passage", None, "narrow_passage", 1,
+                                [40, 20], 10, False, tmp_path, [], [], None)
+    deeper = str(tmp_path / "runs" / "narrow_passage" / "target4" / "seed1")
+    chained = str(tmp_path / "runs" / "narrow_passage" / "es@target4" / "seed1")
+    assert trained == [(deeper, 20, None, "best"), (chained, 40, deeper, 10)]
+    assert got["run"] == chained and got["update"] == 40
+    assert got["init"]["run"] == deeper and got["init"]["update"] == 10
+    assert got["run_minutes"] == 3.0 + 2.0 and got["run_env_steps"] == 4000 + 2000
