@@ -705,6 +705,10 @@ def test_stability_variants_change_only_their_levers():
     ("orca_baseline", ["--sizes", "8,16", "--scale-seeds", "1"], "--scale-seeds"),
     ("share_safety", ["--nets", "0"], "--nets"),
     ("share_safety", ["--scenarios", "poc,circle(agents=8,seed=0)"], "missing key 'radius'"),
+    ("priority_shares", ["--zetas", "0,1"], "--zetas"),
+    ("priority_shares", ["--sharpness", "-1"], "--sharpness"),
+    ("priority_shares", ["--zetas", "1,x"], "--zetas"),
+    ("priority_shares", ["--scenarios", "nope"], "unknown scenario"),
 ])
 def test_failure_and_stability_scripts_refuse_bad_input(script, argv, message, tmp_path,
                                                          capsys):
@@ -723,6 +727,10 @@ def test_failure_and_stability_scripts_run_at_quick_scale(tmp_path):
     assert stability.main(["ablation", "--quick", "--variants", "base,prio",
                            "--out", str(tmp_path / "s")]) == 0
     assert (tmp_path / "s" / "ablation.md").exists() and (tmp_path / "s" / "check.png").exists()
+    assert _script("priority_shares").main(["--quick", "--scenarios", "narrow_passage",
+                                            "--out", str(tmp_path / "p")]) == 0
+    saved = json.loads((tmp_path / "p" / "results.json").read_text())
+    assert set(saved["scenarios"]["narrow_passage"]) == {"0", "50"}
     # A fine-tuned row starts from the base run's best checkpoint on the search seeds.
     assert stability.main(["ablation", "--quick", "--variants", "guard", "--init-from-variant",
                            "base", "--out", str(tmp_path / "s")]) == 0

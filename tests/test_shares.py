@@ -261,3 +261,37 @@ def test_the_qp_control_is_differentiable_in_the_share_weights():
 
         fd = (u1(moved(h)) - u1(moved(-h))) / (2 * h)
         np.testing.assert_allclose(kernel[k, 0], fd, rtol=1e-4, atol=1e-9)
+
+
+def test_priority_shares_by_hand_and_refused_without_priorities():
+    """PriorityShareCBF: s_ij = SHARE_SCALE sigmoid(k (prio_i - prio_j)) by hand; the pair
+    sums to at most 1 in float32; k = 0 is the reciprocal model's 1/2 (times the scale)."""
+    state = _state().replace(priorities=jnp.asarray([0.9, 0.1, 0.5], jnp.float32))
+    gains = jnp.asarray([1.0, 1.0, 1.0, 1.0], jnp.float32)
+    s = np.asarray(policies.PriorityShareCBF(gains, jnp.float32(50.0))(
+        None, state).extras["pair_shares"], np.float64)
+    prio = np.array([0.9, 0.1, 0.5])
+    want = SHARE_SCALE / (1.0 + np.exp(-50.0 * (prio[:, None] - prio[None, :])))
+    np.testing.assert_allclose(s, want, rtol=1e-5, atol=1e-12)
+    assert s[0, 1] > 0.99 and s[1, 0] < 1e-15  # the higher priority takes the row
+    assert np.all(np.asarray(s + s.T, np.float32) <= 1.0)
+    half = policies.PriorityShareCBF(gains, jnp.float32(0.0))(None, state)
+    np.testing.assert_array_equal(half.extras["pair_shares"], np.float32(SHARE_SCALE / 2))
+    with pytest.raises(InputError, match="draw_priorities"):
+        policies.PriorityShareCBF(gains, jnp.float32(50.0))(None, _state())
+
+
+def test_priority_shares_keep_every_pair_apart_in_the_narrow_passage():
+    """Aggressive gains (zeta 3) and a near-hard priority split (k = 50) on
+    narrow_passage's reciprocal rows: whole episodes, no pair overlaps beyond round-off."""
+    scenario = get_scenario("narrow_passage")
+    params = env.make_env_params(scenario, ControllerConfig(**RECIPROCAL,
+                                                            draw_priorities=True))
+    policy = policies.PriorityShareCBF(jnp.asarray([3.0, 3.0, 1.0, 1.0], jnp.float32),
+                                       jnp.float32(50.0))
+    for seed in range(2):
+        traj = play(jax.random.PRNGKey(seed), params, policy, 200)
+        gap_a, _ = _min_gaps(traj, params)
+        assert gap_a >= -1e-5, (seed, gap_a)
+        s = np.asarray(traj.outputs["pair_shares"])
+        assert s.max() > 0.99  # the split was near-hard: someone waited

@@ -28,6 +28,7 @@ from jcbf.policies.fixed import (
     RANDOM_CBF_LOW,
     RANDOM_CBF_PERIOD,
     FixedCBF,
+    PriorityShareCBF,
     RandomCBF,
     check_period,
     fixed_cbf_params,
@@ -49,7 +50,8 @@ from jcbf.policies.outputs import action_size, cbf_params_from_z, output_fields
 __all__ = [
     "MLP", "NUM_CBF_PARAMS", "RANDOM_CBF_HIGH", "RANDOM_CBF_LOW", "RANDOM_CBF_PERIOD",
     "TINY", "ActorCritic", "FixedCBF", "GNNDecision", "GNNTrunk", "LocalGraph",
-    "OnlineCBF", "PolicyOutput", "RandomCBF", "action_size", "actor_mean", "apply",
+    "OnlineCBF", "PolicyOutput", "PriorityShareCBF", "RandomCBF", "action_size",
+    "actor_mean", "apply",
     "apply_graph", "cbf_params_from_z", "check_period",
     "component_log_prob", "decide_from_z", "entropy", "fixed_cbf_params",
     "from_cbf_params", "init", "kl_divergence", "local_graph", "log_det_jacobian", "log_prob",

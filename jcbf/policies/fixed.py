@@ -1,5 +1,6 @@
 """The paper's two baselines as policies ``(key, state) -> cbf_params [N, 4]``: fixed CBFs
-and random CBFs redrawn every 10 steps (paper, Sec. V and Fig. 5)."""
+and random CBFs redrawn every 10 steps (paper, Sec. V and Fig. 5); and a fixed CBF whose
+reciprocal rows are split by the robots' priorities (:class:`PriorityShareCBF`, issue 26)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ from flax import struct
 from jcbf.common.errors import InputError
 from jcbf.common.validate import check_number
 from jcbf.config import ETA_RANGE, ZETA_RANGE
+from jcbf.model.cbf_params import CBFParams, OutputField
+from jcbf.policies.shares import shares_from_logits
 
 
 @struct.dataclass
@@ -23,6 +26,44 @@ class FixedCBF:
     def __call__(self, key, state, sensed=None, tables=None):
         del key, sensed, tables  # a fixed CBF reads nothing of what the agents sense
         return jnp.broadcast_to(self.cbf_params, (state.positions.shape[0], 4))
+
+
+@struct.dataclass
+class PriorityShareCBF:
+    """A fixed CBF whose agent rows are split by priority: constant gains [4] and
+    ``s_ij = SHARE_SCALE * sigmoid(sharpness * (prio_i - prio_j))`` in agent i's row for j,
+    ``2 (p_i - p_j)^T u_i >= - s_ij zeta_a max(h_ij, 0)^eta_a`` (the reciprocal rows with the
+    learned shares' split, :mod:`jcbf.policies.shares`). The higher priority takes the larger
+    share: at a large sharpness the lower one may not close the gap to the higher one at
+    all, i.e. it waits, and the higher one may close it at its full class-K rate. The logit
+    is antisymmetric in the pair (IEEE subtraction and negation are exact), so s_ij + s_ji
+    <= 1 and the pairwise safety of docs/safety.md ("Learned shares") holds, under its
+    assumptions plus one: both robots know both priorities. sharpness 0 is the reciprocal
+    model's 1/2 (times SHARE_SCALE). Needs ``ControllerConfig(neighbour_model="reciprocal",
+    draw_priorities=True)``.
+
+    Fields: cbf_params [4] (zeta_a, zeta_o, eta_a, eta_o); sharpness [] (1 / priority
+    units; priorities are uniform in [0, 1))."""
+
+    cbf_params: jax.Array
+    sharpness: jax.Array
+
+    @property
+    def output_fields(self) -> tuple[OutputField, ...]:
+        return (OutputField("pair_shares", per="edge", shape=(), unit="", low=0.0, high=1.0,
+                            description="s_ij of agent i's row for neighbour j, by priority"),)
+
+    def __call__(self, key, state, sensed=None, tables=None):
+        del key, sensed, tables  # the priorities are drawn at reset, known to both robots
+        if state.priorities is None:
+            raise InputError.for_field("draw_priorities", "PriorityShareCBF needs the "
+                                       "robots' priorities: set ControllerConfig("
+                                       "draw_priorities=True)")
+        prio = state.priorities
+        logits = self.sharpness * (prio[:, None] - prio[None, :])
+        n = prio.shape[0]
+        return CBFParams.from_array(jnp.broadcast_to(self.cbf_params, (n, 4)),
+                                    {"pair_shares": shares_from_logits(logits)})
 
 
 # Lower and upper bounds of (zeta_a, zeta_o, eta_a, eta_o) for RandomCBF (DESIGN 1).
