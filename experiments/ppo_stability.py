@@ -271,6 +271,10 @@ VARIANTS = {
                          c, apg=dataclasses.replace(c.apg, gamma=0.999))),
     "reciprocal": ("reciprocal agent rows (each agent takes 1/2, no prediction)",
                    _controller(neighbour_model="reciprocal")),
+    "prio_share50": ("the learned shares ordered by priority: k (prio_i - prio_j), k = 50, "
+                     "added to their logit (--share-priority-gain 50; join after prio and "
+                     "share)", lambda c: dataclasses.replace(c, policy=dataclasses.replace(
+                         c.policy, share_priority_gain=50.0))),
     "share": ("learned pairwise shares s_ij + s_ji <= 1 in the reciprocal rows "
               "(--policy-outputs gains,share; APG or ES, joined after them; with "
               "--init-from-variant of a run without shares they start at ~1/2)",

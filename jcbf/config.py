@@ -252,6 +252,11 @@ class PolicyConfig:
     outputs: tuple[str, ...] = ("gains",)
     margin_max: float = 0.1
     target_max: float = 0.5
+    # A fixed order in the learned shares (issue 26): k >= 0 adds k (prio_i - prio_j) to
+    # the pair's logit g(x_ij) - g(x_ji), so at a large k the lower-priority robot of a
+    # pair yields from the start and g learns departures from that order. Needs the
+    # "share" output and priority_input. 0: the shares' own logit alone.
+    share_priority_gain: float = 0.0
 
     def __post_init__(self):
         outputs = self.outputs
@@ -266,6 +271,13 @@ class PolicyConfig:
                 f"{POLICY_OUTPUTS[1:]}, got {self.outputs!r}")
         check_number("margin_max", self.margin_max, 0.0, inclusive=False)
         check_number("target_max", self.target_max, 0.0, inclusive=False)
+        check_number("share_priority_gain", self.share_priority_gain, 0.0)
+        if self.share_priority_gain > 0 and not ("share" in outputs
+                                                 and self.priority_input is True):
+            raise InputError.for_field(
+                "share_priority_gain", "orders the learned shares by the robots' "
+                "priorities: it needs the 'share' output and priority_input = True, got "
+                f"outputs {outputs!r}, priority_input {self.priority_input!r}")
         if "share" in outputs and self.max_agent_neighbours is not None:
             raise InputError.for_field(
                 "max_agent_neighbours", "must be None with the 'share' output: a pair's "

@@ -33,6 +33,7 @@ from jcbf.policies.shares import SHARE_SCALE
 from jcbf.robot import RobotController
 from jcbf.rollout.scan import rollout, to_record
 from jcbf.scenarios import get_scenario
+from jcbf.train.runner import adds_share_output
 
 SHARE = PolicyConfig(hidden=16, outputs=("gains", "share"))
 STEER_SHARE = PolicyConfig(hidden=16, outputs=("gains", "target", "share"), target_max=4.0)
@@ -295,3 +296,50 @@ def test_priority_shares_keep_every_pair_apart_in_the_narrow_passage():
         assert gap_a >= -1e-5, (seed, gap_a)
         s = np.asarray(traj.outputs["pair_shares"])
         assert s.max() > 0.99  # the split was near-hard: someone waited
+
+
+PRIO_SHARE = PolicyConfig(hidden=16, outputs=("gains", "share"), priority_input=True,
+                          share_priority_gain=50.0)
+
+
+def test_learned_shares_with_a_priority_gain_start_at_the_priority_order():
+    """share_priority_gain k: with g's head at zero the learned shares are exactly the
+    hand-written priority split sigmoid(k (prio_i - prio_j)) (PriorityShareCBF's) on every
+    edge within sigma, and a pair sums to at most 1; with random weights too."""
+    params = make_params(SCENARIO, **RECIPROCAL, draw_priorities=True)
+    prio = jnp.asarray([0.9, 0.1, 0.5], jnp.float32)
+    state = _state(params=params).replace(priorities=prio)
+    net = policies.init(jax.random.PRNGKey(0), params, PRIO_SHARE)
+    zero_head = jax.tree.map(jnp.zeros_like, net["params"]["share"]["g_head"])
+    flat = {**net, "params": {**net["params"], "share": {**net["params"]["share"],
+                                                         "g_head": zero_head}}}
+    got = np.asarray(policies.OnlineCBF(flat, params, PRIO_SHARE)(
+        jax.random.PRNGKey(0), state).extras["pair_shares"])
+    want = np.asarray(policies.PriorityShareCBF(THETA[0], jnp.float32(50.0))(
+        None, state).extras["pair_shares"])
+    near = np.linalg.norm(np.asarray(state.positions)[:, None]
+                          - np.asarray(state.positions)[None], axis=-1) < float(params.sigma)
+    near &= ~np.eye(3, dtype=bool)
+    assert near.sum() >= 2
+    np.testing.assert_allclose(got[near], want[near], rtol=1e-6, atol=0)
+    # Random weights, priorities close enough (k |prio_i - prio_j| <= 1) for g to matter.
+    close = state.replace(priorities=jnp.asarray([0.50, 0.51, 0.52], jnp.float32))
+    shaken = perturbed(net, 3, scale=1.0)
+    s = np.asarray(policies.OnlineCBF(shaken, params, PRIO_SHARE)(
+        jax.random.PRNGKey(0), close).extras["pair_shares"])
+    order = np.asarray(policies.PriorityShareCBF(THETA[0], jnp.float32(50.0))(
+        None, close).extras["pair_shares"])
+    assert np.all((s + s.T)[near] <= 1.0)
+    assert not np.allclose(s[near], order[near], atol=1e-3)  # g moved them off the order
+
+
+def test_a_priority_gain_needs_shares_and_priorities():
+    for bad in (dict(outputs=("gains", "share")), dict(priority_input=True)):
+        with pytest.raises(InputError, match="share_priority_gain"):
+            PolicyConfig(share_priority_gain=50.0, **bad)
+    with pytest.raises(InputError, match="share_priority_gain"):
+        dataclasses.replace(PRIO_SHARE, share_priority_gain=-1.0)
+    # A gains-only run with priorities may be fine-tuned with ordered shares added.
+    source = dataclasses.replace(PRIO_SHARE, outputs=("gains",), share_priority_gain=0.0)
+    assert adds_share_output(source, PRIO_SHARE)
+    assert not adds_share_output(dataclasses.replace(source, hidden=8), PRIO_SHARE)

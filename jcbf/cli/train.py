@@ -147,6 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--target-max", type=float,
                         help="bound of the learned CLF-target offset in metres (default "
                              f"{base.policy.target_max:g})")
+    parser.add_argument("--share-priority-gain", type=float,
+                        help="k >= 0: the learned shares' logit also carries "
+                             "k (prio_i - prio_j), the lower priority yielding (with "
+                             "--policy-outputs ...,share and --priorities; default 0)")
     parser.add_argument("--target-fade", type=float,
                         help="within this many metres of its goal the learned CLF-target "
                              "offset is off (ramping in fully by twice that; default 0: "
@@ -326,6 +330,9 @@ def config_from_args(args: argparse.Namespace, base: TrainConfig) -> TrainConfig
             raise InputError("--target-max bounds the learned CLF-target offset; use it "
                              "with --policy-outputs gains,target")
         policy_config = dataclasses.replace(policy_config, target_max=args.target_max)
+    if args.share_priority_gain is not None:
+        policy_config = dataclasses.replace(policy_config,
+                                            share_priority_gain=args.share_priority_gain)
     if args.init_from is not None:
         top["init_from"] = args.init_from
     if args.init_step is not None:

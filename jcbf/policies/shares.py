@@ -12,6 +12,9 @@ g(x_ji))``, g a small MLP shared by all robots, x_ij the pair's inputs as i hold
   with ``PolicyConfig.priority_input``;
 * symmetric: ``||p_j - p_i|| / sigma``.
 
+With ``PolicyConfig.share_priority_gain`` k > 0 the logit also carries k (prio_i - prio_j),
+a fixed order (the lower priority yields) that g can only move away from.
+
 x_ji is x_ij with its antisymmetric part negated (IEEE negation and subtraction are
 exact, so j's inputs are bit for bit i's mirrored), so the logit of (j, i) is minus the
 logit of (i, j) and ``s_ij + s_ji = SHARE_SCALE (sigmoid(l) + sigmoid(-l))``. The scale
@@ -39,6 +42,7 @@ SHARE_SCALE = 1.0 - 1e-5
 # Columns of the agent-edge features (jcbf.policies.features): p_j - p_i (0:2) and
 # v_j - v_i (2:4), then distance and clearance (ego_features), then prio_j - prio_i last.
 _REL = slice(0, 4)
+_PRIO = 4  # prio_j - prio_i in the pair inputs, with PolicyConfig.priority_input
 
 
 def pair_inputs(agent_features: jax.Array, config: PolicyConfig) -> tuple[jax.Array,
@@ -68,7 +72,13 @@ class ShareLogits(nn.Module):
         x_ij, x_ji = pair_inputs(agent_features, c)
         both = head(mlp(jnp.concatenate([x_ij, x_ji], axis=0)))[:, 0]
         e = x_ij.shape[0]
-        return jnp.where(edge_mask, both[:e] - both[e:], -jnp.inf)
+        logits = both[:e] - both[e:]
+        if c.share_priority_gain > 0:
+            # + k (prio_i - prio_j); x_ij's last antisymmetric column is prio_j - prio_i.
+            # Negating both terms negates their sum exactly (IEEE rounding is symmetric),
+            # so the pair's logits stay exact opposites.
+            logits = logits + c.share_priority_gain * -x_ij[:, _PRIO]
+        return jnp.where(edge_mask, logits, -jnp.inf)
 
 
 def shares_from_logits(logits: jax.Array) -> jax.Array:

@@ -99,12 +99,13 @@ def initial_network(config: TrainConfig, fresh=None):
 
 def adds_share_output(source: PolicyConfig, target: PolicyConfig) -> bool:
     """Whether `target` is `source` with the "share" output added (and nothing else
-    changed): a fine-tune that learns shares from a run trained without them (PPO cannot
-    train shares; ES and APG can)."""
+    changed but the shares' own priority gain): a fine-tune that learns shares from a run
+    trained without them (PPO cannot train shares; ES and APG can)."""
     if "share" in source.outputs or "share" not in target.outputs:
         return False
     without = tuple(o for o in target.outputs if o != "share")
-    return dataclasses.replace(target, outputs=without) == source
+    return dataclasses.replace(target, outputs=without,
+                               share_priority_gain=source.share_priority_gain) == source
 
 
 def resolve_init_step(config: TrainConfig) -> TrainConfig:
