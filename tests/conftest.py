@@ -26,8 +26,9 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
 # * LLVM's optimisation level 0: the same optimised HLO into slower machine code ~20%
 #   sooner (the tests run programs briefly);
 # * XLA's CPU legacy elemental emitters (--xla_cpu_use_fusion_emitters=false) in place of
-#   the default fusion emitters: one PPO update of tests/test_ppo_levers.py compiles in
-#   2.5-4.6 s against 8.5-11.7 s (five alternating runs, 2-core CPU, jax 0.10.2). Its HLO
+#   the default fusion emitters: one PPO update of tests/test_ppo_levers.py compiled in
+#   2.5-4.6 s (3 runs) against 8.5-11.7 s (4 runs), alternating on the same loaded 2-core
+#   CPU, jax 0.10.2; make test from a fresh clone went from 12 min 46 s to 8 min 29 s. Its HLO
 #   passes differ a little (the gated PPO update: 15,380 HLO ops against 15,059, bytes
 #   -2.2%), and the last bits of a float can differ between two programs written
 #   differently that round alike under the default emitters.
