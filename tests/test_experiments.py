@@ -654,7 +654,7 @@ def test_stability_variants_change_only_their_levers():
                 "anchor": ["ppo.anchor_coef"], "anchor10": ["ppo.anchor_coef"],
                 "rollback": ["ppo.rollback_margin"], "es": [], "es_sigma02": [],
                 "es_geodesic": [], "es_lr3e3": [], "es_grid64": []}
-    assert set(expected) | {"share"} == set(stability.VARIANTS)
+    assert set(expected) | {"share", "prio_share50"} == set(stability.VARIANTS)
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
     assert stability.variant("apg")[1](base).algo == "apg"
@@ -670,6 +670,14 @@ def test_stability_variants_change_only_their_levers():
     heads = stability.variant("apg+reciprocal+share+target")[1](base)
     assert heads.algo == "apg" and heads.policy.outputs == ("gains", "share", "target")
     assert changed(heads) == ["controller.neighbour_model", "policy.outputs"]
+    # The priority order of the shares needs the shares and the priorities before it.
+    with pytest.raises(InputError, match="share_priority_gain"):
+        stability.variant("prio_share50")[1](base)
+    ordered = stability.variant("es+reciprocal+prio+share+prio_share50")[1](base)
+    assert changed(ordered) == ["controller.draw_priorities", "controller.neighbour_model",
+                                "policy.outputs", "policy.priority_input",
+                                "policy.share_priority_gain"]
+    assert ordered.policy.share_priority_gain == 50.0
     from_file = stability.base_config("layouts/x.json", 0, 40, 5)
     assert (from_file.scenario, from_file.scenario_file) == (None, "layouts/x.json")
     combined = stability.variant("unfinished+hold10")[1](base)
