@@ -106,8 +106,12 @@ def gate_figures(programs=tuple(GATE_SHAPES),
         out["qp_batch"] = cost_figures(aot(solve, (problems,), compiler_options)[0])
     if "ppo_update" in programs:
         runner, params = gate_train_runner()
-        update = ppo.compiled_update.lower(runner, params, GATE_PPO, GATE_POLICY).compile(
-            compiler_options=compiler_options)
+        if compiler_options is None:  # the process's cached executable, which the
+            # compile checks below reuse
+            update, _ = ppo.compile_update(runner, params, GATE_PPO, GATE_POLICY)
+        else:
+            update = ppo.compiled_update.lower(runner, params, GATE_PPO, GATE_POLICY).compile(
+                compiler_options=compiler_options)
         out["ppo_update"] = cost_figures(update)
     return out
 
