@@ -18,8 +18,8 @@ install: $(STAMP)
 ## everything not marked slow on every core (pytest-xdist; an idle worker steals tests
 ## from the other), the workers and the CLI subprocesses sharing compiled programs
 ## through JAX's persistent compilation cache in .cache/jax-tests. tests/conftest.py compiles
-## at LLVM optimisation level 0 with XLA's legacy CPU emitters (XLA_FLAGS: ~2.5x faster
-## compiles, slower code); the tests whose claim is about users' code compile as users do.
+## at LLVM optimisation level 0 with XLA's legacy CPU emitters (XLA_FLAGS: compiles ~2-4x
+## faster, slower code); the tests whose claim is about users' code compile as users do.
 JAX_TEST_CACHE := $(CURDIR)/.cache/jax-tests
 test: $(STAMP)
 	$(VENV)/bin/ruff check jcbf tests experiments

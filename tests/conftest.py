@@ -34,8 +34,9 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
 #   differently that round alike under the default emitters.
 # Every comparison a test makes is between programs of one run, compiled alike, except
 # where a test's claim is about the code users get: the bit-for-bit identities of two
-# differently written programs (tests/test_step.py, tests/test_perception.py) and the
-# speed gates' HLO figures compile with USER_CODEGEN below. Set
+# differently written programs (tests/test_step.py, tests/test_perception.py), the
+# speed gates' HLO figures and the QP audit's rates (tests/test_qp.py) compile with
+# USER_CODEGEN below. Set
 # XLA_FLAGS=--xla_backend_optimization_level=3 (XLA's default; `make test-slow` does) to
 # run the suite on the code the library's users get: neither flag is then added.
 # Appended, so flags set by hand (device counts) are kept; the CLI subprocesses the tests
