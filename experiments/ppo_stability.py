@@ -57,6 +57,7 @@ from jcbf.paper.learned import (
 from jcbf.paper.runs import log, train_or_load
 from jcbf.paper.seeds import split_seeds
 from jcbf.plot.style import new_figure, save_png
+from jcbf.rollout.causes import CAUSES
 from jcbf.rollout.runner import online_episodes
 from jcbf.runs import METRICS_FILE, load_policy, read_run_config
 from jcbf.scenarios import get_scenario, scenario_list
@@ -447,31 +448,56 @@ def _evaluate_run(policy, scenario, search, test, max_steps):
     key = {"search": list(search), "test": list(test), "max_steps": max_steps,
            "step": policy.step}
     cache = policy.run_dir / EVAL_CACHE
-    if cache.exists():
-        saved = json.loads(cache.read_text())
-        if saved.get("key") == key:
-            return saved["curve"], saved["best"], saved["tested"]
-    curve = ex.learned.learning_curve(policy, scenario, search, max_steps)
-    best = best_point(curve)
+    saved = json.loads(cache.read_text()) if cache.exists() else {}
+    if saved.get("key") == key:
+        curve, best = saved["curve"], saved["best"]
+        if all("causes" in t for t in saved["tested"].values()):
+            return curve, best, saved["tested"]
+        # A cache written before the failure causes were counted: the search curve is
+        # still good, only the two test evaluations are played again.
+    else:
+        curve = ex.learned.learning_curve(policy, scenario, search, max_steps)
+        best = best_point(curve)
     tested = {}
     for which, step in (("best", best["update"]), ("last", curve[-1]["update"])):
         loaded = ex.learned.checkpoint_policy(policy, step)
         ev = ex.evaluate_online(loaded, scenario, test, max_steps)
-        tested[which] = {"update": step, **{m: float(np.mean(ev.metrics[m]))
-                                            for m in TABLE_METRICS}}
+        tested[which] = {"update": step,
+                         **{m: float(np.mean(ev.metrics[m])) for m in TABLE_METRICS},
+                         "causes": episode_causes(ev.metrics)}
     write_json(cache, ex.jsonable({"key": key, "curve": curve, "best": best,
                                    "tested": tested}))
     return curve, best, tested
 
 
+def episode_causes(per_episode: dict[str, Any]) -> dict[str, int]:
+    """How many agents of all the test episodes ended for each failure cause
+    (:data:`jcbf.rollout.causes.CAUSES`, from the rollout's ``cause_<name>`` counts)."""
+    return {name: int(np.sum(per_episode[f"cause_{name}"])) for name in CAUSES}
+
+
+def causes_cell(seeds_out: list[dict[str, Any]], which: str = "last") -> str:
+    """The failure causes of a row's `which` checkpoints, summed over its training seeds
+    and test episodes, largest first: "trapped 20, blocked 3" (agents), "none" when every
+    agent reached, "n/a" for runs evaluated before the causes were counted."""
+    if not all("causes" in s["test"][which] for s in seeds_out):
+        return "n/a"
+    total = {name: sum(s["test"][which]["causes"][name] for s in seeds_out)
+             for name in CAUSES if name != "reached"}
+    shown = sorted(((n, c) for n, c in total.items() if c), key=lambda nc: -nc[1])
+    return ", ".join(f"{n} {c}" for n, c in shown) or "none"
+
+
 TABLE_HEADER = ["variant", "best: episode success", "best: deep coll.", "last: episode success",
                 "last: deep coll.", "last: SPL", "last: PCTSpeed", "stability (search)",
-                "minutes"]
+                "minutes", "last: failure causes (agents)"]
 _LEGEND = ("Test seeds 0..S-1, mean action, mean +- std over the training seeds. *best*: "
            "the checkpoint with the highest episode success on the search seeds (then "
            "fewer deep collisions); *last*: the final checkpoint. Stability: last minus "
            "best episode success on the search seeds. Minutes: the updates only (a fine-tuned "
-           "row ROW@V: its own plus the whole of V's run, which choosing V's best took).")
+           "row ROW@V: its own plus the whole of V's run, which choosing V's best took). "
+           "Failure causes: the agents of every training seed's test episodes that did "
+           "not reach, by jcbf.rollout.causes' taxonomy.")
 
 
 def _mean_std(values) -> str:
@@ -489,7 +515,8 @@ def _table_row(name: str, seeds_out: list[dict[str, Any]]) -> list[str]:
             _mean_std(pick("last", "pct_speed")),
             _mean_std([s["stability"]["last_minus_best"] for s in seeds_out]),
             _mean_std([s["minutes"] + (s["init"]["run_minutes"] if s.get("init") else 0.0)
-                       for s in seeds_out])]
+                       for s in seeds_out]),
+            causes_cell(seeds_out)]
 
 
 def _plot(per_variant: dict[str, Any], path: Path, title: str) -> None:

@@ -735,6 +735,12 @@ def test_failure_and_stability_scripts_run_at_quick_scale(tmp_path):
     assert stability.main(["ablation", "--quick", "--variants", "base,prio",
                            "--out", str(tmp_path / "s")]) == 0
     assert (tmp_path / "s" / "ablation.md").exists() and (tmp_path / "s" / "check.png").exists()
+    # Every agent of every test episode ends with exactly one cause (4 agents).
+    saved = _json(tmp_path / "s" / "ablation.json")
+    for row in saved["scenarios"]["narrow_passage"].values():
+        for which in ("best", "last"):
+            causes = row["seeds"][0]["test"][which]["causes"]
+            assert sum(causes.values()) == 4 * len(saved["test_seeds"])
     assert _script("priority_shares").main(["--quick", "--scenarios", "narrow_passage",
                                             "--out", str(tmp_path / "p")]) == 0
     saved = json.loads((tmp_path / "p" / "results.json").read_text())
@@ -836,3 +842,54 @@ def test_chained_source_trains_the_deeper_run_first_and_sums_its_minutes(monkeyp
     assert got["run"] == chained and got["update"] == 40
     assert got["init"]["run"] == deeper and got["init"]["update"] == 10
     assert got["run_minutes"] == 3.0 + 2.0 and got["run_env_steps"] == 4000 + 2000
+
+
+def test_ablation_rows_count_the_failure_causes_of_their_test_episodes(monkeypatch,
+                                                                        tmp_path):
+    """The table's causes cell sums the agents of every training seed's test episodes per
+    cause, largest first, without `reached` (hand values); a cache written before causes
+    were counted keeps its search curve and plays only the two test evaluations again."""
+    stability = _script("ppo_stability")
+    names = stability.CAUSES
+    zeros = {f"cause_{n}": np.zeros(2) for n in names}
+    one = {**zeros, "cause_reached": np.array([4, 3]), "cause_trapped": np.array([0, 1])}
+    two = {**zeros, "cause_reached": np.array([2, 2]), "cause_trapped": np.array([1, 0]),
+           "cause_blocked": np.array([1, 2])}
+    assert stability.episode_causes(one) == {**{n: 0 for n in names}, "reached": 7,
+                                             "trapped": 1}
+    seeds_out = [{"test": {"last": {"causes": stability.episode_causes(m)}}}
+                 for m in (one, two)]
+    assert stability.causes_cell(seeds_out) == "blocked 3, trapped 2"
+    assert stability.causes_cell([
+        {"test": {"last": {"causes": stability.episode_causes(
+            {**zeros, "cause_reached": np.array([4, 4])})}}}]) == "none"
+    assert stability.causes_cell([{"test": {"last": {}}}]) == "n/a"
+
+    class Policy:
+        run_dir, step = tmp_path, 20
+
+    curve = [{"update": 10, "episode_success": 1.0, "deep_collisions": 0.0},
+             {"update": 20, "episode_success": 0.5, "deep_collisions": 0.0}]
+    key = {"search": [1000], "test": [0, 1], "max_steps": None, "step": 20}
+    (tmp_path / stability.EVAL_CACHE).write_text(json.dumps(
+        {"key": key, "curve": curve, "best": curve[0],
+         "tested": {"best": {"update": 10}, "last": {"update": 20}}}))
+    played = []
+
+    class Evaluation:
+        metrics = {**{m: np.array([1.0, 0.0]) for m in stability.TABLE_METRICS}, **one}
+
+    def no_curve(*args):
+        raise AssertionError("the cached search curve was played again")
+
+    monkeypatch.setattr(stability.ex.learned, "learning_curve", no_curve)
+    monkeypatch.setattr(stability.ex.learned, "checkpoint_policy",
+                        lambda policy, step: played.append(step) or policy)
+    monkeypatch.setattr(stability.ex, "evaluate_online", lambda *a: Evaluation())
+    got_curve, best, tested = stability._evaluate_run(Policy(), None, [1000], [0, 1], None)
+    assert played == [10, 20] and got_curve == curve and best == curve[0]
+    assert tested["last"]["causes"]["trapped"] == 1 and tested["best"]["episode_success"] == 0.5
+    saved = json.loads((tmp_path / stability.EVAL_CACHE).read_text())
+    assert saved["tested"]["last"]["causes"]["reached"] == 7
+    stability._evaluate_run(Policy(), None, [1000], [0, 1], None)
+    assert played == [10, 20]  # now fully cached
