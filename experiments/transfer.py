@@ -3,7 +3,7 @@
     python experiments/transfer.py [--out results/transfer] [--updates 50]
         [--train-seeds 0,1,2] [--sizes 8,32,128,512,1024] [--seeds 20]
         [--aggregations sum,mean] [--neighbour-models velocity[,reciprocal]] [--keep-rows]
-        [--quick]
+        [--runs NAME=DIR[,DIR...]] [--quick]
 
 * **Training**: 8 agents and 1 obstacle in the 4 m x 4 m arena of
   ``random(agents=8,obstacles=1,seed=1000,goal_distance=4,perturb=1)`` (the layout seed is
@@ -21,6 +21,11 @@
   for seeds 0..S-1 at every N (same density, 0.5 agents/m^2, and trip lengths), every QP
   capped at K_a = 8, K_o = 4 rows from a cell-list table (:mod:`jcbf.model.tables`), one
   episode of up to 500 steps each (:func:`jcbf.rollout.team.team_rollout`).
+
+* **Runs trained elsewhere** (``--runs NAME=DIR,DIR,DIR``): one more learned row of the
+  given run folders (one per training seed), each at its last checkpoint, with the
+  controller and policy outputs it was trained with (e.g. ppo_stability's steering head
+  on the reciprocal rows, trained on the same 8-agent layout by name).
 
 Columns: reach rate (agents at their goal at the end), safety rate (agents that never
 overlap anything by more than 1 mm), deep-collision agent-steps, and the shares of
@@ -158,6 +163,35 @@ def learned_row(aggregation: str, train_seeds, updates: int, ppo: PPOConfig, roo
     return {"runs": runs, "per_seed": per_seed}
 
 
+def run_row(run_dirs, sizes, test_seeds, max_steps):
+    """Runs trained elsewhere (e.g. by ``experiments/ppo_stability.py``: any policy
+    outputs, either agent-row model), one per training seed, each at its last checkpoint,
+    tested as the learned rows are, with the controller each run was trained with."""
+    per_seed, runs = [], []
+    for run_dir in run_dirs:
+        trained = ex.load_run(run_dir, field="runs")
+        pc, controller = trained.policy, trained.controller
+        make = lambda p, net, pc=pc: OnlineCBF(net, p, pc)
+        ex.log(f"  {run_dir} (update {trained.step}, outputs {','.join(pc.outputs)}, "
+               f"{controller.neighbour_model} rows)")
+        per_seed.append(play(make, controller, sizes, test_seeds, max_steps,
+                             (trained.net_params,)))
+        runs.append(trained.describe())
+    return {"runs": runs, "per_seed": per_seed}
+
+
+def parse_runs(given: list[str]) -> dict[str, list[str]]:
+    """``--runs NAME=DIR[,DIR...]`` (repeatable) -> {row name: run folders}."""
+    rows = {}
+    for item in given:
+        name, sep, dirs = item.partition("=")
+        folders = [d.strip() for d in dirs.split(",") if d.strip()]
+        if not sep or not name.strip() or not folders:
+            raise InputError.for_field("runs", f"{item!r}: expected NAME=DIR[,DIR...]")
+        rows[name.strip()] = folders
+    return rows
+
+
 def rows_by_size(row: dict) -> dict:
     """A row read back from results.json with its sizes as ints again (JSON keeps them as
     strings; the tables index them by N)."""
@@ -258,8 +292,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keep-rows", action="store_true",
                         help="keep every row of OUT/results.json, search no fixed CBF, and "
                              "compute only the learned rows asked for")
+    parser.add_argument("--runs", action="append", default=[], metavar="NAME=DIR[,DIR...]",
+                        help="a row of runs trained elsewhere, one per training seed, each "
+                             "at its last checkpoint (repeatable); with --keep-rows and "
+                             "--neighbour-models '' only these rows are computed")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
+    given_runs = parse_runs(args.runs)
+    for folders in given_runs.values():
+        for folder in folders:
+            ex.load_run(folder, field="runs")  # a bad folder: one line before any work
     try:
         sizes = tuple(int(v) for v in args.sizes.split(",") if v.strip())
         train_seeds = tuple(int(v) for v in args.train_seeds.split(",") if v.strip())
@@ -317,6 +359,10 @@ def main(argv: list[str] | None = None) -> int:
                 aggregation, train_seeds, updates, ppo, out / "runs", sizes, test_seeds,
                 max_steps, neighbour_model=model)
             save()
+    for name, folders in given_runs.items():
+        ex.log(f"{name} ...")
+        results["methods"][name] = run_row(folders, sizes, test_seeds, max_steps)
+        save()
     plot(results, out / "transfer.png")
     print(table(results))
     return 0
