@@ -3,7 +3,7 @@
     python experiments/transfer.py [--out results/transfer] [--updates 50]
         [--train-seeds 0,1,2] [--sizes 8,32,128,512,1024] [--seeds 20]
         [--aggregations sum,mean] [--neighbour-models velocity[,reciprocal]] [--keep-rows]
-        [--runs NAME=DIR[,DIR...]] [--quick]
+        [--runs NAME=DIR ...] [--quick]
 
 * **Training**: 8 agents and 1 obstacle in the 4 m x 4 m arena of
   ``random(agents=8,obstacles=1,seed=1000,goal_distance=4,perturb=1)`` (the layout seed is
@@ -22,8 +22,8 @@
   capped at K_a = 8, K_o = 4 rows from a cell-list table (:mod:`jcbf.model.tables`), one
   episode of up to 500 steps each (:func:`jcbf.rollout.team.team_rollout`).
 
-* **Runs trained elsewhere** (``--runs NAME=DIR,DIR,DIR``): one more learned row of the
-  given run folders (one per training seed), each at its last checkpoint, with the
+* **Runs trained elsewhere** (``--runs NAME=DIR``, once per training seed): one more
+  learned row of the given run folders, each at its last checkpoint, with the
   controller and policy outputs it was trained with (e.g. ppo_stability's steering head
   on the reciprocal rows, trained on the same 8-agent layout by name).
 
@@ -181,14 +181,15 @@ def run_row(run_dirs, sizes, test_seeds, max_steps):
 
 
 def parse_runs(given: list[str]) -> dict[str, list[str]]:
-    """``--runs NAME=DIR[,DIR...]`` (repeatable) -> {row name: run folders}."""
-    rows = {}
+    """``--runs NAME=DIR`` (repeatable; a name given again adds a training seed to its
+    row) -> {row name: run folders}. One folder per flag, so folder names may hold commas
+    (a scenario's name such as ``random(agents=8,...)`` does)."""
+    rows: dict[str, list[str]] = {}
     for item in given:
-        name, sep, dirs = item.partition("=")
-        folders = [d.strip() for d in dirs.split(",") if d.strip()]
-        if not sep or not name.strip() or not folders:
-            raise InputError.for_field("runs", f"{item!r}: expected NAME=DIR[,DIR...]")
-        rows[name.strip()] = folders
+        name, sep, folder = item.partition("=")
+        if not sep or not name.strip() or not folder.strip():
+            raise InputError.for_field("runs", f"{item!r}: expected NAME=DIR")
+        rows.setdefault(name.strip(), []).append(folder.strip())
     return rows
 
 
@@ -292,10 +293,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keep-rows", action="store_true",
                         help="keep every row of OUT/results.json, search no fixed CBF, and "
                              "compute only the learned rows asked for")
-    parser.add_argument("--runs", action="append", default=[], metavar="NAME=DIR[,DIR...]",
-                        help="a row of runs trained elsewhere, one per training seed, each "
-                             "at its last checkpoint (repeatable); with --keep-rows and "
-                             "--neighbour-models '' only these rows are computed")
+    parser.add_argument("--runs", action="append", default=[], metavar="NAME=DIR",
+                        help="a run trained elsewhere, at its last checkpoint, in the row "
+                             "NAME (repeat the flag, one run folder per training seed); with "
+                             "--keep-rows and --neighbour-models '' only these rows are "
+                             "computed")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
     given_runs = parse_runs(args.runs)

@@ -602,9 +602,9 @@ def test_transfer_script_quick(tmp_path):
     # controller, reciprocal rows included, comes from the run's config).
     run = str(out / "runs" / "mean_reciprocal" / "seed0")
     assert script.main(["--quick", "--out", str(out), "--keep-rows", "--neighbour-models",
-                        "", "--runs", f"given={run}"]) == 0
+                        "", "--runs", f"given={run}", "--runs", f"given={run}"]) == 0
     given = json.loads((out / "results.json").read_text())["methods"]
-    assert given["given"]["per_seed"] == data["methods"]["online (mean, reciprocal)"][
+    assert given["given"]["per_seed"] == 2 * data["methods"]["online (mean, reciprocal)"][
         "per_seed"]
     assert given["given"]["runs"][0]["train_config"]["controller"]["neighbour_model"] == (
         "reciprocal")
@@ -718,7 +718,8 @@ def test_stability_variants_change_only_their_levers():
     ("ppo_stability", ["ablation", "--init-updates", "40,x"], "--init-updates"),
     ("ppo_stability", ["ablation", "--init-from-variant", "es@nope"], "--init-from-variant"),
     ("ppo_stability", ["fragility", "--step", "15"], "fragility needs --run"),
-    ("transfer", ["--runs", "no-folders"], "--runs"),
+    ("transfer", ["--runs", "no-folder"], "--runs"),
+    ("transfer", ["--runs", "name="], "--runs"),
     ("transfer", ["--runs", "x=/no/such/run"], "--runs"),
     ("basins", ["--points", "1"], "--points"),
     ("basins", ["--scenarios", "nope"], "unknown scenario"),
