@@ -91,3 +91,56 @@ def test_layout_box_covers_points_and_disks():
         jnp.array([0.5, 1.0]), jnp.array([True, False]), margin=0.25)
     np.testing.assert_allclose(lower, [-0.25, -0.75])
     np.testing.assert_allclose(upper, [3.75, 2.25])
+
+
+def test_a_closed_wall_leaves_the_far_side_unreached():
+    """A row of overlapping disks across the whole box, 0.3 m (about 5 cells) thick at its
+    notches: no free node below it is reached from a goal above it (a value must not
+    ride several moves of one relaxation round through blocked nodes)."""
+    xs = jnp.arange(-3.2, 3.21, 0.4)
+    centres = jnp.stack([xs, jnp.zeros_like(xs)], axis=-1)
+    radii, present = jnp.full(xs.shape, 0.25), jnp.ones(xs.shape, bool)
+    field = optimised_jit(lambda: geodesic.distance_field(
+        jnp.array([0.0, 2.0]), centres, radii, present, 0.0, LOWER, UPPER, size=SIZE))()
+    values = np.asarray(field.values)
+    nodes_y = np.asarray(field.origin)[1] + float(field.cell) * np.arange(SIZE)
+    below = nodes_y < -0.3  # the wall's disks reach y = -0.25
+    assert np.isfinite(values[:, ~below]).any()  # the goal's side is reached
+    assert not np.isfinite(values[:, below]).any()
+
+
+def test_narrow_passage_wall_at_64_cells_is_crossed_only_through_the_gap_or_round_an_end():
+    """narrow_passage's wall on the ES fitness' 64 x 64 grid (cells of 0.14 m): a path
+    from below the wall to above crosses y = 0 through the 0.1 m free channel at x = 0 or
+    beyond an end disk (|x| >= 3.9 + 0.15), so its length is at least the shorter of the
+    two broken lines through those points (less the grid's two-cell tolerance); and the
+    channel, narrower than a cell, stays open: from just below the gap the distance is at
+    most the free polyline's straight up the channel and on to the goal."""
+    from jcbf.scenarios import get_scenario
+
+    scenario = get_scenario("narrow_passage")
+    obstacles = jnp.asarray(scenario.obstacles, jnp.float32)
+    radii = jnp.asarray(scenario.obstacle_radii, jnp.float32)
+    present = jnp.ones(obstacles.shape[:1], bool)
+    points = jnp.asarray(np.concatenate([scenario.starts, scenario.goals]), jnp.float32)
+    lower, upper = geodesic.layout_box(points, obstacles, radii, present)
+    start, goal = np.array([-3.0, -0.7]), np.array([-1.0, 2.0])
+
+    below_gap = np.array([0.0, -0.7])
+
+    @optimised_jit
+    def distances():
+        field = geodesic.distance_field(jnp.asarray(goal), obstacles, radii, present, 0.15,
+                                        lower, upper, size=64)
+        at = lambda p: geodesic.geodesic_distance(field, jnp.asarray(p), jnp.asarray(goal))  # noqa: E731
+        return at(start), at(below_gap), field.cell
+
+    crossings = [np.array([x, 0.0]) for x in (-4.05, -0.05, 0.05, 4.05)]
+    bound = min(np.linalg.norm(start - c) + np.linalg.norm(c - goal) for c in crossings)
+    got, through, cell = (float(v) for v in distances())
+    assert got >= bound - 2 * cell, (got, bound)
+    # (0, -0.7) -> (0, 0.7) along x = 0 (0.7 m from both gap disks' centres, 0.05 m
+    # clear of their 0.65 m inflation) -> the goal (0.99 m from the left disk's centre at
+    # its closest): a free path of 1.4 + 1.64 m; round the wall's end is over 8 m.
+    polyline = 1.4 + float(np.linalg.norm(goal - np.array([0.0, 0.7])))
+    assert through <= 1.03 * polyline + 2 * cell, (through, polyline)

@@ -8,7 +8,11 @@ the shortest path that keeps the agent's disk off every obstacle -- gets shorter
 the detour.
 
 It is computed on a square grid of ``size x size`` nodes over the layout: nodes within
-``obstacle radius + clearance`` of an obstacle centre are blocked, the goal's free nodes
+``obstacle radius + clearance - cell / sqrt(2)`` of an obstacle centre are blocked (a
+node stands for its cell, and is free when a point of the cell may be: otherwise a
+channel the disk fits through closes whenever no node falls inside it, as
+narrow_passage's 0.1 m channel for the agent's centre does at 64 x 64, cells of 0.14 m;
+the price is that a channel up to 0.7 cell too narrow may count as open), the goal's free nodes
 within 1.5 cells start at their straight-line distance, and ``iterations`` rounds of
 relaxation over the 16 moves (4 straight, 4 diagonal, 8 knight's moves) give every free
 node the length of its shortest grid path (a Bellman-Ford/Dijkstra fixed point, written
@@ -78,16 +82,20 @@ def distance_field(goal: jax.Array, obstacles: jax.Array, obstacle_radii: jax.Ar
     axis = jnp.arange(size, dtype=jnp.float32)
     nodes = lower + cell * jnp.stack(jnp.meshgrid(axis, axis, indexing="ij"), -1)  # [G,G,2]
     gap = jnp.linalg.norm(nodes[:, :, None] - obstacles, axis=-1) - obstacle_radii
-    free = ~jnp.any(obstacle_mask & (gap < clearance), axis=-1)
+    free = ~jnp.any(obstacle_mask & (gap < clearance - cell / math.sqrt(2.0)), axis=-1)
     to_goal = jnp.linalg.norm(nodes - goal, axis=-1)
     inf = jnp.float32(jnp.inf)
     values = jnp.where(free & (to_goal <= 1.5 * cell), to_goal, inf)
     lengths = [cell * math.hypot(dx, dy) for dx, dy in MOVES]
 
     def relax(_, v):
+        # Blocked nodes are reset after every move, not once a round: a value left on a
+        # blocked node between moves would ride the round's next moves through the
+        # obstacle (the 7 moves with a downward part add up to 9 cells), so a wall
+        # thinner than 9 cells leaked (narrow_passage's wall at 64 x 64, cells of 0.14 m).
         for (dx, dy), length in zip(MOVES, lengths, strict=True):
-            v = jnp.minimum(v, _shift(v, dx, dy) + length)
-        return jnp.where(free, v, inf)
+            v = jnp.where(free, jnp.minimum(v, _shift(v, dx, dy) + length), inf)
+        return v
 
     values = jax.lax.fori_loop(0, iterations, relax, values)
     return DistanceField(values=values, origin=lower, cell=cell)
