@@ -19,9 +19,10 @@ node the length of its shortest grid path (a Bellman-Ford/Dijkstra fixed point, 
 as array shifts so that it jits and vmaps). A point's distance is the best of its 3 x 3
 nearest nodes' plus the straight hop to that node. With the knight's moves the grid
 metric overestimates a free straight line by at most ~2.7%; a move's two end nodes are
-checked, not the segment between them, so a path may clip an obstacle's boundary by
-less than a cell (tests/test_geodesic.py measures both against the exact length of the
-shortest path around one disk).
+checked, not the segment between them, and a node counts as free 0.7 cell inside the
+clearance, so a path may clip the clearance's boundary by up to about two cells
+(tests/test_geodesic.py measures both against the exact length of the shortest path
+around one disk, and checks that a closed wall stays closed and narrow_passage's gap open).
 """
 
 from __future__ import annotations
