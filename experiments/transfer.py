@@ -155,12 +155,16 @@ def learned_row(aggregation: str, train_seeds, updates: int, ppo: PPOConfig, roo
         folder = learned_folder(aggregation, neighbour_model)
         trained = ex.train_or_load(config, scenario, root / folder / f"seed{seed}")
         ex.log(f"  {folder} seed {seed}: {trained.source} {trained.run_dir}")
-        pc = trained.policy
-        make = lambda p, net, pc=pc: OnlineCBF(net, p, pc)
-        per_seed.append(play(make, controller, sizes, test_seeds, max_steps,
-                             (trained.net_params,)))
+        per_seed.append(play_trained(trained, sizes, test_seeds, max_steps))
         runs.append(trained.describe())
     return {"runs": runs, "per_seed": per_seed}
+
+
+def play_trained(trained, sizes, test_seeds, max_steps):
+    """A trained policy's episodes (:func:`play`) with the controller it was trained with."""
+    pc = trained.policy
+    return play(lambda p, net: OnlineCBF(net, p, pc), trained.controller, sizes, test_seeds,
+                max_steps, (trained.net_params,))
 
 
 def run_row(run_dirs, sizes, test_seeds, max_steps):
@@ -170,12 +174,9 @@ def run_row(run_dirs, sizes, test_seeds, max_steps):
     per_seed, runs = [], []
     for run_dir in run_dirs:
         trained = ex.load_run(run_dir, field="runs")
-        pc, controller = trained.policy, trained.controller
-        make = lambda p, net, pc=pc: OnlineCBF(net, p, pc)
-        ex.log(f"  {run_dir} (update {trained.step}, outputs {','.join(pc.outputs)}, "
-               f"{controller.neighbour_model} rows)")
-        per_seed.append(play(make, controller, sizes, test_seeds, max_steps,
-                             (trained.net_params,)))
+        ex.log(f"  {run_dir} (update {trained.step}, outputs "
+               f"{','.join(trained.policy.outputs)}, {trained.controller.neighbour_model} rows)")
+        per_seed.append(play_trained(trained, sizes, test_seeds, max_steps))
         runs.append(trained.describe())
     return {"runs": runs, "per_seed": per_seed}
 
