@@ -167,14 +167,14 @@ def play_trained(trained, sizes, test_seeds, max_steps):
                 max_steps, (trained.net_params,))
 
 
-def run_row(run_dirs, sizes, test_seeds, max_steps):
+def run_row(trained_runs, sizes, test_seeds, max_steps):
     """Runs trained elsewhere (e.g. by ``experiments/ppo_stability.py``: any policy
-    outputs, either agent-row model), one per training seed, each at its last checkpoint,
-    tested as the learned rows are, with the controller each run was trained with."""
+    outputs, either agent-row model; loaded by :func:`jcbf.paper.load_run`), one per
+    training seed, each at its last checkpoint, tested as the learned rows are, with the
+    controller each run was trained with."""
     per_seed, runs = [], []
-    for run_dir in run_dirs:
-        trained = ex.load_run(run_dir, field="runs")
-        ex.log(f"  {run_dir} (update {trained.step}, outputs "
+    for trained in trained_runs:
+        ex.log(f"  {trained.run_dir} (update {trained.step}, outputs "
                f"{','.join(trained.policy.outputs)}, {trained.controller.neighbour_model} rows)")
         per_seed.append(play_trained(trained, sizes, test_seeds, max_steps))
         runs.append(trained.describe())
@@ -301,10 +301,9 @@ def main(argv: list[str] | None = None) -> int:
                              "computed")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)
-    given_runs = parse_runs(args.runs)
-    for folders in given_runs.values():
-        for folder in folders:
-            ex.load_run(folder, field="runs")  # a bad folder: one line before any work
+    # Loaded once, before any work: a bad folder is one line naming --runs.
+    given_runs = {name: [ex.load_run(folder, field="runs") for folder in folders]
+                  for name, folders in parse_runs(args.runs).items()}
     try:
         sizes = tuple(int(v) for v in args.sizes.split(",") if v.strip())
         train_seeds = tuple(int(v) for v in args.train_seeds.split(",") if v.strip())
@@ -362,9 +361,9 @@ def main(argv: list[str] | None = None) -> int:
                 aggregation, train_seeds, updates, ppo, out / "runs", sizes, test_seeds,
                 max_steps, neighbour_model=model)
             save()
-    for name, folders in given_runs.items():
+    for name, trained_runs in given_runs.items():
         ex.log(f"{name} ...")
-        results["methods"][name] = run_row(folders, sizes, test_seeds, max_steps)
+        results["methods"][name] = run_row(trained_runs, sizes, test_seeds, max_steps)
         save()
     plot(results, out / "transfer.png")
     print(table(results))
