@@ -6,7 +6,7 @@ it, and which training levers keep it.
     python experiments/ppo_stability.py ablation [--variants base,gamma999,...]
         [--scenarios narrow_passage] [--train-seeds 0,1,2] [--updates 80]
         [--curve-every 5] [--seeds 20] [--out results/stability] [--quick]
-        [--init-from-variant base --init-updates 20]
+        [--init-from-variant base --init-updates 20 [--init-checkpoint best|last]]
     python experiments/ppo_stability.py fragility --run RUN --step N [--compare-step M]
         [--seeds 20] [--out OUT]
 
@@ -26,7 +26,9 @@ seed; learning curves on the search seeds every ``--curve-every`` updates, the
 one, both played on the *test* seeds (0..) only for the final table, with a stability
 column (last minus best success on the search seeds). With ``--init-from-variant V``
 every row is fine-tuned (``TrainConfig.init_from``) from the best-on-search checkpoint of
-V's run of the same training seed: the two stages' minutes add up.
+V's run of the same training seed: the two stages' minutes add up. ``--init-checkpoint
+last`` starts from V's last checkpoint instead (to go on with a run whose search seeds
+score every checkpoint 0, where "best" is its first); such rows are named ROW@V#last.
 
 Writes in OUT: check.json / check.md, or ablation.json / ablation.md and
 <scenario>_curves.png; the reported runs' metrics.csv are copied beside them.
@@ -346,12 +348,14 @@ def run_ablation(args, quick: bool) -> int:
                 raise err.renamed("init_from_variant") from None
     source_updates = ([updates] if quick or args.init_updates is None
                       else args.init_updates)
+    from_last = args.init_checkpoint == "last"
     results: dict[str, Any] = {"search_seeds": search, "test_seeds": test,
                                "train_seeds": train_seeds, "updates": updates,
                                "curve_every": curve_every, "init_from_variant": source,
                                "init_updates": ((source_updates[0] if len(source_updates)
                                                  == 1 else source_updates)
                                                 if source else None),
+                               "init_checkpoint": args.init_checkpoint if source else None,
                                "scenarios": {}}
     lines = []
     for given in scenarios:
@@ -361,9 +365,11 @@ def run_ablation(args, quick: bool) -> int:
         rows, per_variant = [], {}
         for given_name in names:
             describe, change = variant(given_name)
-            name = given_name if source is None else f"{given_name}@{source}"
+            name = (given_name if source is None
+                    else f"{given_name}@{source}" + ("#last" if from_last else ""))
             if source is not None:
-                describe += f" (fine-tuned from the best checkpoint of {source})"
+                describe += (f" (fine-tuned from the {args.init_checkpoint} checkpoint of "
+                             f"{source})")
             seeds_out = []
             for seed in train_seeds:
                 config = change(base_config(given, seed, updates, curve_every,
@@ -372,7 +378,7 @@ def run_ablation(args, quick: bool) -> int:
                 if source is not None:
                     init = _source_run(source, given, scenario, scenario_name, seed,
                                        source_updates, curve_every, quick, out, search,
-                                       test, max_steps)
+                                       test, max_steps, from_last=from_last)
                     config = dataclasses.replace(config, init_from=init["run"],
                                                  init_step=init["update"])
                 run_dir = out / "runs" / scenario_name / name / f"seed{seed}"
@@ -404,7 +410,7 @@ def run_ablation(args, quick: bool) -> int:
 
 def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int,
                 updates: list[int], curve_every: int, quick: bool, out: Path, search, test,
-                max_steps) -> dict[str, Any]:
+                max_steps, from_last: bool = False) -> dict[str, Any]:
     """The run of variant `source` (trained if missing, in the same folders as its own
     row) whose best checkpoint on the *search* seeds a fine-tuned row starts from:
     {"run", "update", "minutes" and "env_steps" (up to that update), "run_minutes" and
@@ -414,7 +420,9 @@ def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int
 
     A source may itself be a fine-tuned row ``X@Y``: Y's run (``updates[1:]``, the last
     count repeated if short) is trained first and X is fine-tuned from its best
-    checkpoint for ``updates[0]``, in X@Y's row folder."""
+    checkpoint for ``updates[0]``, in X@Y's row folder. from_last: start from the source's
+    last checkpoint instead of its best (only this source's: a chained source's own
+    source still gives its best)."""
     own, _, deeper = source.partition("@")
     _, change = variant(own)
     config = change(base_config(given, seed, updates[0], curve_every,
@@ -428,6 +436,8 @@ def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int
     run_dir = out / "runs" / scenario_name / source / f"seed{seed}"
     policy = train_or_load(config, scenario, run_dir)
     curve, best, _ = _evaluate_run(policy, scenario, search, test, max_steps)
+    if from_last:
+        best = curve[-1]
     upto = next(p for p in curve if p["update"] == best["update"])
     before = 0.0 if init is None else init["run_minutes"]
     steps_before = 0 if init is None else init["run_env_steps"]
@@ -644,6 +654,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--init-updates", metavar="N[,N...]",
                         help="updates of --init-from-variant's runs (default --updates); "
                              "for V = X@Y, X's then Y's (40,20)")
+    parser.add_argument("--init-checkpoint", choices=("best", "last"), default="best",
+                        help="which checkpoint of --init-from-variant's run the rows start "
+                             "from: its best on the search seeds (default) or its last")
     parser.add_argument("--out", default="results/stability")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)

@@ -716,6 +716,7 @@ def test_stability_variants_change_only_their_levers():
     ("ppo_stability", ["ablation", "--init-from-variant", "nope"], "--init-from-variant"),
     ("ppo_stability", ["ablation", "--init-updates", "0"], "--init-updates"),
     ("ppo_stability", ["ablation", "--init-updates", "40,x"], "--init-updates"),
+    ("ppo_stability", ["ablation", "--init-checkpoint", "first"], "--init-checkpoint"),
     ("ppo_stability", ["ablation", "--init-from-variant", "es@nope"], "--init-from-variant"),
     ("ppo_stability", ["fragility", "--step", "15"], "fragility needs --run"),
     ("transfer", ["--runs", "no-folder"], "--runs"),
@@ -855,6 +856,42 @@ def test_chained_source_trains_the_deeper_run_first_and_sums_its_minutes(monkeyp
     assert got["run"] == chained and got["update"] == 40
     assert got["init"]["run"] == deeper and got["init"]["update"] == 10
     assert got["run_minutes"] == 3.0 + 2.0 and got["run_env_steps"] == 4000 + 2000
+
+
+def test_init_checkpoint_last_starts_from_the_source_last_checkpoint_only(monkeypatch,
+                                                                          tmp_path):
+    """from_last (--init-checkpoint last): the source's last checkpoint is the start, with
+    its minutes and curve up to it, while a chained source's own source still gives its
+    best (hand values; training and evaluation replaced by stand-ins whose best is the
+    first point)."""
+    stability = _script("ppo_stability")
+    trained = []
+
+    class Policy:
+        def __init__(self, config, run_dir):
+            self.config = config
+
+    def fake_train(config, scenario, run_dir):
+        trained.append((config.updates, config.init_step))
+        return Policy(config, run_dir)
+
+    def fake_evaluate(policy, scenario, search, test, max_steps):
+        n = policy.config.updates
+        curve = [{"update": u, "minutes": u / 10, "env_steps": 100 * u,
+                  "episode_success": 0.0} for u in range(10, n + 1, 10)]
+        return curve, curve[0], {}
+
+    monkeypatch.setattr(stability, "train_or_load", fake_train)
+    monkeypatch.setattr(stability, "_evaluate_run", fake_evaluate)
+    got = stability._source_run("es@target4", "narrow_passage", None, "narrow_passage", 0,
+                                [40, 20], 10, False, tmp_path, [], [], None, from_last=True)
+    assert trained == [(20, "best"), (40, 10)]  # es starts from target4's best, 10
+    assert got["update"] == 40 and got["minutes"] == 4.0
+    assert [p["update"] for p in got["curve"]] == [10, 20, 30, 40]
+    assert got["init"]["update"] == 10
+    best = stability._source_run("es@target4", "narrow_passage", None, "narrow_passage",
+                                 0, [40, 20], 10, False, tmp_path, [], [], None)
+    assert best["update"] == 10 and best["minutes"] == 1.0
 
 
 def test_ablation_rows_count_the_failure_causes_of_their_test_episodes(monkeypatch,
