@@ -27,8 +27,9 @@ one, both played on the *test* seeds (0..) only for the final table, with a stab
 column (last minus best success on the search seeds). With ``--init-from-variant V``
 every row is fine-tuned (``TrainConfig.init_from``) from the best-on-search checkpoint of
 V's run of the same training seed: the two stages' minutes add up. ``--init-checkpoint
-last`` starts from V's last checkpoint instead (to go on with a run whose search seeds
-score every checkpoint 0, where "best" is its first); such rows are named ROW@V#last.
+last`` starts from V's last checkpoint instead (to go on with a run where it stopped, also
+when an earlier checkpoint scored higher on the search seeds); such rows are named
+ROW@V#last.
 
 Writes in OUT: check.json / check.md, or ablation.json / ablation.md and
 <scenario>_curves.png; the reported runs' metrics.csv are copied beside them.
