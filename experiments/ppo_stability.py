@@ -29,7 +29,7 @@ every row is fine-tuned (``TrainConfig.init_from``) from the best-on-search chec
 V's run of the same training seed: the two stages' minutes add up. ``--init-checkpoint
 last`` starts from V's last checkpoint instead (to go on with a run where it stopped, also
 when an earlier checkpoint scored higher on the search seeds); such rows are named
-ROW@V#last.
+ROW@last:V, and a source written ``X@last:Y`` is X fine-tuned from Y's last checkpoint.
 
 Writes in OUT: check.json / check.md, or ablation.json / ablation.md and
 <scenario>_curves.png; the reported runs' metrics.csv are copied beside them.
@@ -38,6 +38,7 @@ Writes in OUT: check.json / check.md, or ablation.json / ablation.md and
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -309,6 +310,21 @@ def variant(name: str):
 TABLE_METRICS = ("episode_success", "success", "deep_collisions", "spl", "pct_speed")
 
 
+# The mark of a source taken at its last checkpoint in a row name: ROW@last:V.
+LAST = "last:"
+# File systems allow 255 bytes per folder name; chained rows' names grow past that.
+FOLDER_BYTES = 200
+
+
+def row_folder(name: str) -> str:
+    """The folder of a row's or a source's runs: the name itself, or past FOLDER_BYTES
+    bytes its first 120 characters, '~' and 16 hex digits of its SHA-256 (the full name
+    stays in ablation.json's rows and each run's init_from)."""
+    if len(name.encode()) <= FOLDER_BYTES:
+        return name
+    return f"{name[:120]}~{hashlib.sha256(name.encode()).hexdigest()[:16]}"
+
+
 def best_point(curve: list[dict[str, Any]]) -> dict[str, Any]:
     """The best checkpoint on the search seeds: highest episode success, then fewest deep
     collisions, then the later update."""
@@ -344,19 +360,22 @@ def run_ablation(args, quick: bool) -> int:
     if source is not None:
         for part in source.split("@"):
             try:
-                variant(part)
+                variant(part.removeprefix(LAST))
             except InputError as err:
                 raise err.renamed("init_from_variant") from None
     source_updates = ([updates] if quick or args.init_updates is None
                       else args.init_updates)
-    from_last = args.init_checkpoint == "last"
+    from_last = args.init_checkpoint == "last" or (source or "").startswith(LAST)
+    if source is not None:
+        source = source.removeprefix(LAST)
     results: dict[str, Any] = {"search_seeds": search, "test_seeds": test,
                                "train_seeds": train_seeds, "updates": updates,
                                "curve_every": curve_every, "init_from_variant": source,
                                "init_updates": ((source_updates[0] if len(source_updates)
                                                  == 1 else source_updates)
                                                 if source else None),
-                               "init_checkpoint": args.init_checkpoint if source else None,
+                               "init_checkpoint": (("last" if from_last else "best")
+                                                   if source else None),
                                "scenarios": {}}
     lines = []
     for given in scenarios:
@@ -367,10 +386,10 @@ def run_ablation(args, quick: bool) -> int:
         for given_name in names:
             describe, change = variant(given_name)
             name = (given_name if source is None
-                    else f"{given_name}@{source}" + ("#last" if from_last else ""))
+                    else f"{given_name}@{LAST if from_last else ''}{source}")
             if source is not None:
-                describe += (f" (fine-tuned from the {args.init_checkpoint} checkpoint of "
-                             f"{source})")
+                describe += (f" (fine-tuned from the {'last' if from_last else 'best'} "
+                             f"checkpoint of {source})")
             seeds_out = []
             for seed in train_seeds:
                 config = change(base_config(given, seed, updates, curve_every,
@@ -382,7 +401,7 @@ def run_ablation(args, quick: bool) -> int:
                                        test, max_steps, from_last=from_last)
                     config = dataclasses.replace(config, init_from=init["run"],
                                                  init_step=init["update"])
-                run_dir = out / "runs" / scenario_name / name / f"seed{seed}"
+                run_dir = out / "runs" / scenario_name / row_folder(name) / f"seed{seed}"
                 policy = train_or_load(config, scenario, run_dir)
                 curve, best, tested = _evaluate_run(policy, scenario, search, test,
                                                     max_steps)
@@ -392,7 +411,8 @@ def run_ablation(args, quick: bool) -> int:
                                   "stability": stability(curve), "test": tested,
                                   "minutes": curve[-1]["minutes"],
                                   "env_steps": curve[-1]["env_steps"], "init": init})
-                metrics_copy = out / "metrics" / scenario_name / name / f"seed{seed}.csv"
+                metrics_copy = (out / "metrics" / scenario_name / row_folder(name)
+                                / f"seed{seed}.csv")
                 metrics_copy.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copyfile(run_dir / METRICS_FILE, metrics_copy)
             per_variant[name] = {"describe": describe, "seeds": seeds_out}
@@ -422,9 +442,11 @@ def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int
     A source may itself be a fine-tuned row ``X@Y``: Y's run (``updates[1:]``, the last
     count repeated if short) is trained first and X is fine-tuned from its best
     checkpoint for ``updates[0]``, in X@Y's row folder. from_last: start from the source's
-    last checkpoint instead of its best (only this source's: a chained source's own
-    source still gives its best)."""
+    last checkpoint instead of its best (only this source's: a chained source X@Y takes
+    Y's best, and Y's last when written X@last:Y)."""
     own, _, deeper = source.partition("@")
+    deeper_from_last = deeper.startswith(LAST)
+    deeper = deeper.removeprefix(LAST)
     _, change = variant(own)
     config = change(base_config(given, seed, updates[0], curve_every,
                                 QUICK["ppo"] if quick else None))
@@ -432,9 +454,9 @@ def _source_run(source: str, given: str, scenario, scenario_name: str, seed: int
     if deeper:
         init = _source_run(deeper, given, scenario, scenario_name, seed,
                            updates[1:] or updates[-1:], curve_every, quick, out, search,
-                           test, max_steps)
+                           test, max_steps, from_last=deeper_from_last)
         config = dataclasses.replace(config, init_from=init["run"], init_step=init["update"])
-    run_dir = out / "runs" / scenario_name / source / f"seed{seed}"
+    run_dir = out / "runs" / scenario_name / row_folder(source) / f"seed{seed}"
     policy = train_or_load(config, scenario, run_dir)
     curve, best, _ = _evaluate_run(policy, scenario, search, test, max_steps)
     if from_last:
@@ -657,7 +679,8 @@ def main(argv: list[str] | None = None) -> int:
                              "for V = X@Y, X's then Y's (40,20)")
     parser.add_argument("--init-checkpoint", choices=("best", "last"), default="best",
                         help="which checkpoint of --init-from-variant's run the rows start "
-                             "from: its best on the search seeds (default) or its last")
+                             "from: its best on the search seeds (default) or its last "
+                             "(rows ROW@last:V; inside V, X@last:Y takes Y's last)")
     parser.add_argument("--out", default="results/stability")
     parser.add_argument("--quick", action="store_true", help="smoke test: tiny everything")
     args = parser.parse_args(argv)

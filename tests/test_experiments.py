@@ -858,12 +858,12 @@ def test_chained_source_trains_the_deeper_run_first_and_sums_its_minutes(monkeyp
     assert got["run_minutes"] == 3.0 + 2.0 and got["run_env_steps"] == 4000 + 2000
 
 
-def test_init_checkpoint_last_starts_from_the_source_last_checkpoint_only(monkeypatch,
+def test_init_checkpoint_last_starts_from_the_source_last_checkpoint(monkeypatch,
                                                                           tmp_path):
     """from_last (--init-checkpoint last): the source's last checkpoint is the start, with
     its minutes and curve up to it, while a chained source's own source still gives its
-    best (hand values; training and evaluation replaced by stand-ins whose best is the
-    first point)."""
+    best unless written X@last:Y (hand values; training and evaluation replaced by
+    stand-ins whose best is the first point)."""
     stability = _script("ppo_stability")
     trained = []
 
@@ -892,6 +892,29 @@ def test_init_checkpoint_last_starts_from_the_source_last_checkpoint_only(monkey
     best = stability._source_run("es@target4", "narrow_passage", None, "narrow_passage",
                                  0, [40, 20], 10, False, tmp_path, [], [], None)
     assert best["update"] == 10 and best["minutes"] == 1.0
+    # Written X@last:Y, the chained source X starts from Y's last checkpoint (20), in the
+    # folder of that name.
+    trained.clear()
+    chained = stability._source_run("es@last:target4", "narrow_passage", None,
+                                    "narrow_passage", 0, [40, 20], 10, False, tmp_path, [],
+                                    [], None)
+    assert trained == [(20, "best"), (40, 20)] and chained["init"]["update"] == 20
+    assert chained["run"] == str(tmp_path / "runs" / "narrow_passage" / "es@last:target4"
+                                 / "seed0")
+
+
+def test_row_folders_stay_within_a_file_name_and_apart():
+    """A chained row's folder is its name up to FOLDER_BYTES bytes; past that a shortened
+    name that still fits a file name (255 bytes) and differs between names that share
+    their first 120 characters."""
+    stability = _script("ppo_stability")
+    short = "es@target4"
+    assert stability.row_folder(short) == short
+    long_a = "x" * 150 + "@" + "a" * 150
+    long_b = "x" * 150 + "@" + "b" * 150
+    folders = {stability.row_folder(long_a), stability.row_folder(long_b)}
+    assert len(folders) == 2
+    assert all(len(f.encode()) <= 255 and f.startswith("x" * 120) for f in folders)
 
 
 def test_ablation_rows_count_the_failure_causes_of_their_test_episodes(monkeypatch,
