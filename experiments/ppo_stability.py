@@ -246,6 +246,12 @@ VARIANTS = {
               "(--target-fade 1; join after a target variant)",
               lambda c: dataclasses.replace(c, controller=dataclasses.replace(
                   c.controller, target_fade=1.0))),
+    "fade05": ("the CLF-target offset switched off within 0.5 m of the goal, fully on from "
+               "1 m (--target-fade 0.5; join after a target variant): half fade1's last "
+               "stretch left to the paper's CLF, whose exponential approach (about half the "
+               "distance a second) costs an agent ~2 ln(r / 0.1 m) s at the end",
+               lambda c: dataclasses.replace(c, controller=dataclasses.replace(
+                   c.controller, target_fade=0.5))),
     "apg": ("APG (--algo apg) in place of PPO, its defaults (256 envs x H = 32)",
             lambda c: dataclasses.replace(c, algo="apg")),
     "apg_lr1e4": ("APG (--algo apg) with the actor's learning rate 1e-4, not 1e-3 (a "

@@ -655,7 +655,7 @@ def test_stability_variants_change_only_their_levers():
                 "target": ["policy.outputs"], "apg": [],
                 "target2": ["policy.outputs", "policy.target_max"],
                 "target4": ["policy.outputs", "policy.target_max"],
-                "fade1": ["controller.target_fade"],
+                "fade1": ["controller.target_fade"], "fade05": ["controller.target_fade"],
                 "reciprocal": ["controller.neighbour_model"], "gamma995": ["ppo.gamma"],
                 "hold50": ["ppo.noise_hold"], "hold500": ["ppo.noise_hold"],
                 "anneal": ["ppo.std_decay_updates"], "warmup": ["ppo.warmup"],
@@ -668,6 +668,7 @@ def test_stability_variants_change_only_their_levers():
     for name, fields in expected.items():
         assert changed(stability.variant(name)[1](base)) == fields, name
     assert stability.variant("apg")[1](base).algo == "apg"
+    assert stability.variant("target4+fade05")[1](base).controller.target_fade == 0.5
     slow = stability.variant("apg_lr1e4")[1](base)
     assert (slow.algo, slow.apg.learning_rate) == ("apg", 1e-4)
     assert dataclasses.replace(slow.apg, learning_rate=base.apg.learning_rate) == base.apg
