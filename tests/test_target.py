@@ -144,6 +144,36 @@ def test_near_its_goal_an_agent_steers_to_its_goal_whatever_the_offset():
     assert not np.allclose(steered.u[0], plain.u[0])
 
 
+def _clf_approach_seconds(r0: float, r1: float, xi: float = 10.0, eps: float = 1.0) -> float:
+    """By hand: the paper's CLF-QP alone (min |u|^2 + xi delta^2, 2 e.u + eps |e|^2 <=
+    delta, no other row active, box slack) gives u = -a e with a = 2 xi eps |e|^2 /
+    (1 + 4 xi |e|^2), so d|e|/dt = -a |e| and the time from r0 to r1 m is
+    (1 / (4 xi eps)) (1 / r1^2 - 1 / r0^2) + (2 / eps) ln(r0 / r1) s (continuous time)."""
+    return (1.0 / r1 ** 2 - 1.0 / r0 ** 2) / (4.0 * xi * eps) + 2.0 / eps * np.log(r0 / r1)
+
+
+@pytest.mark.parametrize("start", [1.0, 0.5])
+def test_within_the_fade_the_paper_clf_takes_its_closed_form_time(start):
+    """What a fade radius r costs an agent at the end of its way (docs/stability,
+    ordering_passage): inside r its CLF row is the paper's, and with the defaults (xi =
+    10, eps = 1) a lone agent takes 7.1 s from 1 m and 5.6 s from 0.5 m to the goal's
+    0.1 m tolerance. Checked against the hand integral above, within 3% (dt = 0.05 s
+    Euler steps against continuous time), whatever the CBF gains."""
+    from jcbf.policies import FixedCBF
+    from jcbf.rollout.scan import rollout
+
+    lone = make_scenario([[start, 0.0]], [[0.0, 0.0]], [[6.0, 6.0]], max_steps=200)
+    params = make_params(lone, pad=False)
+    expected = _clf_approach_seconds(start, float(params.goal_tol))
+    for theta in ((1.0, 1.0, 1.0, 1.0), (10.0, 10.0, 2.0, 2.0)):
+        played = jax.jit(rollout, static_argnums=3)(
+            jax.random.PRNGKey(0), params, FixedCBF(jnp.asarray(theta, jnp.float32)), 200)
+        reached = np.asarray(played.reached)[:, 0]
+        assert reached.any()
+        seconds = int(np.argmax(reached)) * float(params.dt)
+        assert seconds == pytest.approx(expected, rel=0.03), (theta, seconds, expected)
+
+
 @settings(max_examples=30, deadline=None)
 @given(z=st.lists(st.floats(-1e4, 1e4, allow_nan=False, width=32), min_size=2,
                   max_size=2),
