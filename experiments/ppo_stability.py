@@ -247,9 +247,9 @@ VARIANTS = {
               lambda c: dataclasses.replace(c, controller=dataclasses.replace(
                   c.controller, target_fade=1.0))),
     "fade05": ("the CLF-target offset switched off within 0.5 m of the goal, fully on from "
-               "1 m (--target-fade 0.5; join after a target variant): half fade1's last "
-               "stretch left to the paper's CLF, whose exponential approach (about half the "
-               "distance a second) costs an agent ~2 ln(r / 0.1 m) s at the end",
+               "1 m (--target-fade 0.5; join after a target variant): less of the way left to "
+               "the paper's CLF, whose slow approach takes a lone agent 5.6 s from 0.5 m "
+               "to the 0.1 m tolerance, 7.1 s from fade1's 1 m (tests/test_target.py)",
                lambda c: dataclasses.replace(c, controller=dataclasses.replace(
                    c.controller, target_fade=0.5))),
     "apg": ("APG (--algo apg) in place of PPO, its defaults (256 envs x H = 32)",

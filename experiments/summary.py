@@ -2,10 +2,10 @@
 
     python experiments/summary.py [--results results]
 
-Concatenates RESULTS/poc/summary.md, RESULTS/feasibility/summary.md and
-RESULTS/generalization/summary.md (written by experiments/poc.py, feasibility.py and
-generalization.py) under one title into RESULTS/summary.md; an experiment without a
-summary is listed as not run. The last step of `make experiments`.
+Concatenates RESULTS/<name>/summary.md of every experiment in jcbf.paper.EXPERIMENTS
+(poc, feasibility, generalization, box_singularity, robustness: written by the scripts of
+those names) under one title into RESULTS/summary.md; an experiment without a summary is
+listed as not run. The last step of `make experiments`.
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ from jcbf.cli import experiments as excli
 from jcbf.common.errors import InputError
 from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
 from jcbf.plot import plot_agent_trace, plot_metric_bars
+from jcbf.rollout.causes import CAUSES
 from jcbf.rollout.records import load_rollout, validate_record
 from jcbf.scenarios import get_scenario
 
@@ -333,8 +334,14 @@ def test_poc_script(run_dir, tmp_path, capsys):
     assert [r[0] for r in rows] == ["online CBF (mean action)", "online CBF (sampled actions)",
                                     "fixed CBF at the trace's minimum",
                                     "fixed CBF at the trace's maximum"]
-    assert all(len(r) == 4 + len(ex.FAIR_METRICS) for r in rows)
-    assert all("±" in c for r in rows for c in r[3:-1])
+    # method, spread, CBF parameters, the metrics, time to quality, failure causes.
+    metrics = len(ex.FAIR_METRICS)
+    assert all(len(r) == 5 + metrics for r in rows)
+    assert all("±" in c for r in rows for c in r[3:3 + metrics])
+    named = {c.replace("_", " ") for c in CAUSES if c != "reached"}
+    for row in rows:
+        assert row[-1] == "-" or all(part.rsplit(" ", 1)[0] in named
+                                     for part in row[-1].split(", ")), row[-1]
     assert config["search_seeds"] == [1000, 1001]
     learned = results["online"]
     assert learned["train_seeds"] == [CONFIG.seed]
@@ -396,7 +403,11 @@ def test_feasibility_script(run_dir, tmp_path):
     rows = _table_rows((out / "summary.md").read_text())
     assert [r[0] for r in rows][:2] == ["online CBF (mean action)",
                                         "online CBF (sampled actions)"]
-    assert len(rows) == 4 and all(len(r) == 4 + len(ex.FAIR_METRICS) for r in rows)
+    # Two learned rows, the two fixed rankings' rows, and ORCA's where pyrvo is installed;
+    # each: method, spread, CBF parameters, the metrics, time to quality, failure causes.
+    assert len(rows) == 4 + orca.available()
+    assert (rows[-1][0] == "ORCA (searched)") == orca.available()
+    assert all(len(r) == 5 + len(ex.FAIR_METRICS) for r in rows)
 
 
 # End to end (minutes with a cold compile cache): `make test-slow`. The fast suite keeps
@@ -411,7 +422,8 @@ def test_generalization_script(run_dir, tmp_path):
     results = _json(out / "results.json")
     tested = {m for m, r in results["fixed"]["rankings"].items() if r["index"] is not None}
     _check_fair_results(results, tested)
-    assert set(results["methods"]) == tested | {"random"}
+    assert set(results["methods"]) == tested | {"random"} | ({"orca"} if orca.available()
+                                                            else set())
     search = _json(out / "search" / "sweep.json")
     assert search["seeds"] == [1000, 1001] and search["test_seeds"] == [0, 1]
     assert _json(out / "random" / "eval.json")["policy"] == "random"
@@ -452,10 +464,19 @@ def test_scripts_refuse_bad_input(script, argv, message, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_every_script_trains_at_quick_scale(tmp_path):
-    """What `make experiments` does, at --quick scale: every script trains its own runs."""
-    for name in ("poc", "feasibility", "generalization"):
-        assert _script(name).main(["--quick", "--no-progress",
-                                   "--out", str(tmp_path / name)]) == 0
+    """What `make experiments` does, at --quick scale: every script whose summary the
+    overall summary gathers (ex.EXPERIMENTS) runs, the training ones training their own
+    runs, and none is left out of it."""
+    flags = {"poc": ["--quick", "--no-progress"], "feasibility": ["--quick", "--no-progress"],
+             "generalization": ["--quick", "--no-progress"],
+             "box_singularity": ["--angles", "0,22.5", "--grid", "2", "2"],
+             # The runs the two scripts above trained, as make experiments' defaults do.
+             "robustness": ["--quick", "--online", "narrow_passage="
+                            f"{tmp_path / 'feasibility' / 'narrow_passage' / 'run'}",
+                            "--online", f"generalization={tmp_path / 'generalization' / 'run'}"]}
+    assert set(flags) == set(ex.EXPERIMENTS)
+    for name in ex.EXPERIMENTS:
+        assert _script(name).main([*flags[name], "--out", str(tmp_path / name)]) == 0
     assert _script("summary").main(["--results", str(tmp_path)]) == 0
     text = (tmp_path / "summary.md").read_text()
     assert "Not run" not in text

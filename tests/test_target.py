@@ -164,6 +164,7 @@ def test_within_the_fade_the_paper_clf_takes_its_closed_form_time(start):
 
     lone = make_scenario([[start, 0.0]], [[0.0, 0.0]], [[6.0, 6.0]], max_steps=200)
     params = make_params(lone, pad=False)
+    assert (float(params.xi), float(params.eps)) == (10.0, 1.0)  # the paper's defaults
     expected = _clf_approach_seconds(start, float(params.goal_tol))
     for theta in ((1.0, 1.0, 1.0, 1.0), (10.0, 10.0, 2.0, 2.0)):
         played = jax.jit(rollout, static_argnums=3)(
