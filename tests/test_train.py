@@ -287,6 +287,7 @@ TWO_DEVICES = textwrap.dedent("""
     import dataclasses, jax, numpy as np
     from conftest import make_scenario
     from jcbf import train
+    from jcbf.train import ppo
     from jcbf.cli import train as train_cli
     from jcbf.model import env
     from jcbf.config import PolicyConfig, PPOConfig, TrainConfig
