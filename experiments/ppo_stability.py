@@ -243,15 +243,12 @@ VARIANTS = {
                 "trap's distance to its goal, so the CLF may point the agent anywhere)",
                 lambda c: _add_output(c, "target", target_max=4.0)),
     "fade1": ("the CLF-target offset switched off within 1 m of the goal, fully on from 2 m "
-              "(--target-fade 1; join after a target variant)",
-              lambda c: dataclasses.replace(c, controller=dataclasses.replace(
-                  c.controller, target_fade=1.0))),
+              "(--target-fade 1; join after a target variant)", _controller(target_fade=1.0)),
     "fade05": ("the CLF-target offset switched off within 0.5 m of the goal, fully on from "
                "1 m (--target-fade 0.5; join after a target variant): less of the way left to "
                "the paper's CLF, whose slow approach takes a lone agent 5.6 s from 0.5 m "
                "to the 0.1 m tolerance, 7.1 s from fade1's 1 m (tests/test_target.py)",
-               lambda c: dataclasses.replace(c, controller=dataclasses.replace(
-                   c.controller, target_fade=0.5))),
+               _controller(target_fade=0.5)),
     "apg": ("APG (--algo apg) in place of PPO, its defaults (256 envs x H = 32)",
             lambda c: dataclasses.replace(c, algo="apg")),
     "apg_lr1e4": ("APG (--algo apg) with the actor's learning rate 1e-4, not 1e-3 (a "

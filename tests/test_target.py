@@ -166,9 +166,10 @@ def test_within_the_fade_the_paper_clf_takes_its_closed_form_time(start):
     params = make_params(lone, pad=False)
     assert (float(params.xi), float(params.eps)) == (10.0, 1.0)  # the paper's defaults
     expected = _clf_approach_seconds(start, float(params.goal_tol))
+    play = jax.jit(rollout, static_argnums=3)
     for theta in ((1.0, 1.0, 1.0, 1.0), (10.0, 10.0, 2.0, 2.0)):
-        played = jax.jit(rollout, static_argnums=3)(
-            jax.random.PRNGKey(0), params, FixedCBF(jnp.asarray(theta, jnp.float32)), 200)
+        played = play(jax.random.PRNGKey(0), params, FixedCBF(jnp.asarray(theta, jnp.float32)),
+                      200)
         reached = np.asarray(played.reached)[:, 0]
         assert reached.any()
         seconds = int(np.argmax(reached)) * float(params.dt)
